@@ -1,0 +1,23 @@
+"""Where the package's data files are, installed or in a checkout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["models_dir", "model_path"]
+
+
+def models_dir() -> Path:
+    """The folder of the shipped MJCF models (``models/`` in a checkout)."""
+    import mjx_robust.models as models
+
+    return Path(models.__file__).resolve().parent
+
+
+def model_path(name: str) -> Path:
+    path = models_dir() / name
+    if not path.exists():
+        from mjx_robust.errors import MjxRobustError
+
+        raise MjxRobustError(f"model file {name!r} not found in {models_dir()}")
+    return path

@@ -1,0 +1,202 @@
+"""The ``mjx-robust`` command line.
+
+    mjx-robust list
+    mjx-robust run SCENARIO --method M --seed S --out DIR [--set key=value ...] [--resume]
+    mjx-robust stress-test DIR [--samples N]
+    mjx-robust validate DIR --backend cpu --samples N
+
+Errors the user can fix (bad names, keys, values, folders) end with exit code 2
+and one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, Sequence
+
+from mjx_robust.errors import MjxRobustError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2
+        sys.stderr.write(f"mjx-robust: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _parse_sets(items: Sequence[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" not in item:
+            raise MjxRobustError(f"--set expects key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise MjxRobustError(f"--set expects key=value, got {item!r}")
+        out[key] = value.strip()
+    return out
+
+
+def _cmd_list(args) -> int:
+    from mjx_robust import scenarios
+
+    rows = []
+    for item in scenarios.specs():
+        try:
+            sc = item.build()
+            dx, dy = sc.problem.dims()
+            rows.append((item.name, str(dx), str(dy), f"{sc.problem.failure_level:g}" if sc.problem.failure_level is not None else "-", item.description))
+        except Exception as exc:  # a scenario that cannot build still shows, with why
+            rows.append((item.name, "?", "?", "?", f"(cannot build: {exc})"))
+    if args.json:
+        print(json.dumps([dict(zip(("name", "dim_x", "dim_y", "failure_level", "description"), r)) for r in rows], indent=2))
+        return 0
+    header = ("scenario", "dim x", "dim y", "fail at J>=", "description")
+    widths = [max(len(r[i]) for r in rows + [header]) for i in range(4)]
+    print("  ".join(h.ljust(w) for h, w in zip(header[:4], widths)) + "  " + header[4])
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4])
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from mjx_robust.runner import run_scenario
+
+    overrides = _parse_sets(args.set or [])
+    if args.devices is not None:
+        overrides["devices"] = args.devices
+    progress = None
+    if not args.quiet:
+        progress = _progress_bar(args.scenario)
+    try:
+        summary = run_scenario(
+            args.scenario,
+            args.out,
+            method=args.method,
+            seed=args.seed,
+            overrides=overrides,
+            resume=args.resume,
+            record=not args.no_record,
+            on_round=progress.update if progress else None,
+        )
+    finally:
+        if progress:
+            progress.close()
+    final = summary["final"]
+    pred = summary["predicted_failure_costs"]
+    print(
+        f"{summary['scenario']} {summary['method']} seed {summary['seed']}: "
+        f"test cost mean {final['test_cost_mean']:.4g} max {final['test_cost_max']:.4g}; "
+        f"predicted failures cost {pred['min']:.4g}..{pred['max']:.4g}; "
+        f"{summary['wall_time_s']:.1f} s -> {args.out}"
+    )
+    return 0
+
+
+def _cmd_stress(args) -> int:
+    from mjx_robust.runner import stress_test_run
+
+    report = stress_test_run(args.run_dir, samples=args.samples, batch=args.batch)
+    obs = report["observed"]
+    line = f"stress test ({report['samples']} samples): observed q50 {obs['q50']:.4g} q99 {obs['q99']:.4g} max {obs['max']:.4g}"
+    if "predicted" in report:
+        line += f"; predicted worst {report['predicted']['max']:.4g}; P(worse than predicted) {report['p_worse_than_predicted']:.4g}"
+    if "failure_rate" in report:
+        lo, hi = report["failure_rate_ci95"]
+        line += f"; failure rate {report['failure_rate']:.4g} [{lo:.4g}, {hi:.4g}]"
+    print(line)
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    from mjx_robust.runner import validate_run
+
+    report = validate_run(args.run_dir, backend=args.backend, samples=args.samples, seed=args.seed)
+    shown = {k: v for k, v in report.items() if isinstance(v, (int, float, str)) and k not in ("scenario", "method")}
+    print(f"validation of {args.run_dir} on {args.backend}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
+    return 0
+
+
+class _progress_bar:
+    """Rounds with the current test cost (rich), on stderr."""
+
+    def __init__(self, name: str):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._progress = Progress(
+            TextColumn(f"[bold]{name}[/]"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("test cost {task.fields[cost]}"),
+            TimeElapsedColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self._task = None
+        self._progress.start()
+
+    def update(self, k: int, total: int, history) -> None:
+        cost = history["test_cost_mean"][-1]
+        if self._task is None:
+            self._task = self._progress.add_task("rounds", total=total, completed=k, cost="-")
+        self._progress.update(self._task, completed=k + 1, cost=f"{cost:.4g}")
+
+    def close(self) -> None:
+        self._progress.stop()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="mjx-robust", description="Predict how a system fails and repair its design (sampling on differentiable simulators).")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+    sub.required = True
+
+    p_list = sub.add_parser("list", help="scenarios with their dimensions")
+    p_list.add_argument("--json", action="store_true", help="machine-readable output")
+    p_list.set_defaults(func=_cmd_list)
+
+    p_run = sub.add_parser("run", help="predict failures and repair the design of a scenario")
+    p_run.add_argument("scenario")
+    p_run.add_argument("--method", choices=("mala", "rmh", "gd", "dr"), default=None, help="default: the scenario's (mala)")
+    p_run.add_argument("--seed", type=int, default=0)
+    p_run.add_argument("--out", required=True, help="run folder")
+    p_run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key or scenario parameter (repeatable)")
+    p_run.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
+    p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
+    p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_run.set_defaults(func=_cmd_run)
+
+    p_st = sub.add_parser("stress-test", help="evaluate a finished run's design on many prior samples")
+    p_st.add_argument("run_dir")
+    p_st.add_argument("--samples", type=int, default=None, help="default: the scenario's stress_samples (100000)")
+    p_st.add_argument("--batch", type=int, default=None, help="samples per compiled batch")
+    p_st.set_defaults(func=_cmd_stress)
+
+    p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
+    p_val.add_argument("run_dir")
+    p_val.add_argument("--backend", choices=("cpu",), default="cpu", help="MuJoCo's CPU back end")
+    p_val.add_argument("--samples", type=int, default=1000)
+    p_val.add_argument("--seed", type=int, default=None, help="default: the run's seed")
+    p_val.set_defaults(func=_cmd_validate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except MjxRobustError as exc:
+        sys.stderr.write(f"mjx-robust: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("mjx-robust: interrupted; finished rounds are checkpointed (use --resume)\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""Run configuration: plain data, validated, overridable by ``key=value`` strings.
+
+:class:`RunConfig` holds everything Algorithm 1 needs besides the problem. Each
+scenario supplies the paper's values as its defaults; ``--set key=value`` on the
+command line (or keyword overrides in :func:`mjx_robust.scenarios.load`) change them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any, Mapping
+
+from mjx_robust.errors import ConfigError
+
+__all__ = ["RunConfig", "METHODS", "parse_value"]
+
+#: The paper's methods, each a configuration of one engine.
+METHODS = ("mala", "rmh", "gd", "dr")
+AGGREGATES = ("min", "softmin", "mean")
+QUENCH_TARGETS = ("both", "design", "failure")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Configuration of one predict-and-repair run (Algorithm 1).
+
+    Budget: ``rounds`` x ``substeps`` MCMC steps for each of ``n_designs`` design
+    chains and ``n_failures`` failure chains; every method spends the same.
+    """
+
+    method: str = "mala"  # mala | rmh | gd | dr
+    rounds: int = 10  # K: rounds of repair-then-predict
+    substeps: int = 10  # M: MCMC steps per chain per round
+    n_designs: int = 10  # n_x: design chains
+    n_failures: int = 10  # n_y: failure chains
+    step_size_design: float = 1e-2  # tau for designs (MALA: x + tau*grad + sqrt(2 tau)*xi)
+    step_size_failure: float = 1e-2  # tau for failures
+    quench_rounds: int = 0  # n_q: last rounds with the noise off (gradient steps)
+    quench: str = "both"  # which populations quench: both | design | failure
+    tempering: float = 0.0  # c in lambda_k = 1 - exp(-c t_k), t = linspace(0, 1, K); 0 = no tempering
+    grad_clip: float = 0.0  # clip the log-density gradient to this global L2 norm; 0 = off
+    failure_aggregate: str = "min"  # how a failure scores against the designs: min (paper) | softmin | mean
+    softmin_sharpness: float = 0.05  # for failure_aggregate=softmin (the reference code's 0.05 is close to a mean)
+    adapt_step_size: bool = False  # adapt each population's tau toward target_accept between rounds
+    target_accept_mala: float = 0.57  # target acceptance rate for MALA when adapting
+    target_accept_rmh: float = 0.234  # target acceptance rate for RMH when adapting
+    adapt_rate: float = 0.5  # log tau += adapt_rate * (acceptance - target) per round
+    test_samples: int = 100  # fixed prior samples for the per-round test cost
+    stress_samples: int = 100_000  # samples in the stress test
+    stress_batch: int = 10_000  # samples per compiled batch in the stress test (bounds memory)
+    before_rounds: int = -1  # rounds of predict-only against the initial design, for "before repair"; -1 = rounds
+
+    # -- validation --------------------------------------------------------------
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}; got {self.method!r}")
+        for name in ("rounds", "substeps", "n_designs", "n_failures", "test_samples", "stress_samples", "stress_batch"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
+        if self.quench_rounds < 0 or self.quench_rounds > self.rounds:
+            raise ConfigError(f"quench_rounds must be in [0, rounds={self.rounds}]; got {self.quench_rounds}")
+        for name in ("step_size_design", "step_size_failure"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a positive finite number; got {value}")
+        for name in ("tempering", "grad_clip", "softmin_sharpness", "adapt_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0; got {value}")
+        if self.failure_aggregate not in AGGREGATES:
+            raise ConfigError(f"failure_aggregate must be one of {', '.join(AGGREGATES)}; got {self.failure_aggregate!r}")
+        if self.failure_aggregate == "softmin" and self.softmin_sharpness <= 0:
+            raise ConfigError("softmin_sharpness must be > 0 with failure_aggregate=softmin")
+        if self.quench not in QUENCH_TARGETS:
+            raise ConfigError(f"quench must be one of {', '.join(QUENCH_TARGETS)}; got {self.quench!r}")
+        for name in ("target_accept_mala", "target_accept_rmh"):
+            if not 0 < getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be in (0, 1); got {getattr(self, name)}")
+        if self.before_rounds < -1:
+            raise ConfigError(f"before_rounds must be >= 0, or -1 for 'rounds'; got {self.before_rounds}")
+
+    # -- construction ----------------------------------------------------------
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def field_type(cls, name: str) -> type:
+        hints = typing.get_type_hints(cls)
+        return hints[name]
+
+    def replace(self, **overrides: Any) -> "RunConfig":
+        """A copy with ``overrides`` applied; values may be strings (parsed by field type)."""
+        fields = self.field_names()
+        values = {}
+        for key, value in overrides.items():
+            if key not in fields:
+                raise ConfigError(f"unknown config key {key!r}; known keys: {', '.join(fields)}")
+            values[key] = parse_value(key, value, self.field_type(key))
+        return dataclasses.replace(self, **values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "RunConfig":
+        return cls().replace(**dict(data))
+
+
+def parse_value(key: str, value: Any, kind: type) -> Any:
+    """Coerce ``value`` (possibly a command-line string) to ``kind``, or raise ConfigError."""
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if isinstance(value, str) and value.lower() in ("0", "false", "no", "off"):
+            return False
+        if isinstance(value, int) and value in (0, 1):
+            return bool(value)
+        raise ConfigError(f"{key} must be a boolean (true/false); got {value!r}")
+    if kind is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key} must be an integer; got {value!r}")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str):
+            try:
+                return int(value.replace("_", ""))
+            except ValueError:
+                try:
+                    as_float = float(value)
+                except ValueError:
+                    as_float = math.nan
+                if math.isfinite(as_float) and as_float.is_integer():
+                    return int(as_float)
+        raise ConfigError(f"{key} must be an integer; got {value!r}")
+    if kind is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key} must be a number; got {value!r}")
+        if isinstance(value, (int, float)):
+            return float(value)
+        if isinstance(value, str):
+            lowered = value.strip().lower()
+            if lowered in ("none", "off"):
+                return 0.0
+            try:
+                return float(lowered)
+            except ValueError:
+                pass
+        raise ConfigError(f"{key} must be a number; got {value!r}")
+    if kind is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{key} must be a string; got {value!r}")
+    return value

@@ -1,0 +1,466 @@
+"""Algorithm 1: alternate repair (design chains) and prediction (failure chains).
+
+In round ``k`` of ``K``:
+
+1. **Repair.** Each of the ``n_x`` design chains takes ``M`` steps on
+   ``log p_x0(x) - lambda_k * s * mean_j J(x, y_j)`` against the current failures.
+   The best design is the chain with the highest value of that tempered posterior.
+2. **Predict.** Each of the ``n_y`` failure chains takes ``M`` steps on
+   ``log p_y0(y) + lambda_k * s * agg_i J(x_i, y)`` against the updated designs,
+   where ``agg`` is the minimum over designs (the paper's Algorithm 1), or a
+   softmin / mean (``failure_aggregate``), and ``s`` is ``Problem.cost_scale``.
+
+Samplers are re-initialised each round, since the target changed; only each
+chain's position carries over. ``lambda_k = 1 - exp(-c t_k)`` with
+``t = linspace(0, 1, K)`` when ``tempering = c > 0`` (round 0 then samples the
+prior), else 1. In the last ``quench_rounds`` rounds the chosen populations take
+noise-free gradient steps with the same step size.
+
+The paper's methods are configurations of this one engine, with the same budget:
+
+======  ==================  ===================  ==========================
+method  design kernel       failure kernel       quench
+======  ==================  ===================  ==========================
+mala    MALA                MALA                 last n_q rounds (gradient)
+rmh     RMH                 RMH                  never (no gradients at all)
+gd      gradient step       gradient step        (always noise-free)
+dr      gradient step       none: fixed prior    (always noise-free)
+======  ==================  ===================  ==========================
+
+Predict-only (a fixed design) and repair-only (fixed failures) use the same round
+with one population frozen.
+
+One round is one compiled call: the tempering weight, the kernel choice of the
+round (sampling or quenching) and the step sizes are traced arguments, so a run
+compiles once. Random keys are derived per round with ``fold_in(key, k)`` and per
+chain with ``split``, so a run resumed from a checkpoint at round ``k`` draws
+exactly the numbers an uninterrupted run draws.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_robust import samplers
+from mjx_robust.config import RunConfig
+from mjx_robust.errors import ConfigError, ProblemError
+from mjx_robust.priors import sample_n
+from mjx_robust.problem import Problem
+
+__all__ = [
+    "EngineState",
+    "RunResult",
+    "Engine",
+    "predict_and_repair",
+    "predict_failures",
+    "repair_design",
+    "tempering_schedule",
+    "HISTORY_KEYS",
+]
+
+PyTree = Any
+
+#: Per-round history: one float per round each.
+HISTORY_KEYS = (
+    "round",
+    "lambda",
+    "test_cost_mean",  # best design, on the fixed test set of prior samples
+    "test_cost_max",
+    "test_failure_rate",  # fraction of test samples with J >= failure_level
+    "predicted_cost_mean",  # best design, on the current predicted failures
+    "predicted_cost_max",
+    "predicted_failure_rate",  # fraction of predicted failures with J(best, y) >= failure_level
+    "design_accept",  # mean acceptance over chains and steps
+    "failure_accept",
+    "design_grad_norm",  # mean gradient norm (NaN for RMH)
+    "failure_grad_norm",
+    "design_logprob",  # mean tempered log-posterior of the chains at the end of the round
+    "failure_logprob",
+    "step_size_design",
+    "step_size_failure",
+    "best_index",
+    "wall_time",  # seconds for the round, compile included in round 0
+)
+
+
+class EngineState(NamedTuple):
+    """Everything that carries from one round to the next (saved in checkpoints)."""
+
+    designs: PyTree  # leading axis n_x
+    failures: PyTree  # leading axis n_y
+    step_size_design: jax.Array
+    step_size_failure: jax.Array
+    best_index: jax.Array
+
+
+@dataclasses.dataclass
+class RunResult:
+    """The outcome of a run."""
+
+    design: PyTree  # the best design (no leading axis)
+    designs: PyTree  # final design population
+    failures: PyTree  # final predicted failures
+    history: dict[str, np.ndarray]
+    config: RunConfig
+    initial_designs: PyTree
+    initial_failures: PyTree
+    state: EngineState
+    rounds_done: int
+
+
+def tempering_schedule(rounds: int, c: float) -> np.ndarray:
+    """``lambda_k = 1 - exp(-c t_k)``, ``t = linspace(0, 1, K)``; all ones when ``c == 0``."""
+    if c <= 0:
+        return np.ones(rounds, dtype=np.float32)
+    t = np.linspace(0.0, 1.0, rounds) if rounds > 1 else np.ones(1)
+    return (1.0 - np.exp(-c * t)).astype(np.float32)
+
+
+def _tree_index(tree: PyTree, i) -> PyTree:
+    return jax.tree.map(lambda leaf: leaf[i], tree)
+
+
+def _leading(tree: PyTree) -> int:
+    sizes = {int(np.shape(leaf)[0]) for leaf in jax.tree.leaves(tree)}
+    if len(sizes) != 1:
+        raise ProblemError(f"population leaves disagree on the number of chains: {sorted(sizes)}")
+    return sizes.pop()
+
+
+def _kernel_plan(config: RunConfig, mode: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Per-round kernel names for (designs, failures); 'none' freezes a population."""
+    K, nq = config.rounds, config.quench_rounds
+    method = config.method
+    if method == "mala":
+        design = ["mala"] * K
+        failure = ["mala"] * K
+        for k in range(K - nq, K):
+            if config.quench in ("both", "design"):
+                design[k] = "grad"
+            if config.quench in ("both", "failure"):
+                failure[k] = "grad"
+    elif method == "rmh":
+        design, failure = ["rmh"] * K, ["rmh"] * K
+    elif method == "gd":
+        design, failure = ["grad"] * K, ["grad"] * K
+    elif method == "dr":
+        design, failure = ["grad"] * K, ["none"] * K
+    else:  # pragma: no cover - RunConfig validates
+        raise ConfigError(f"unknown method {method!r}")
+    if mode == "predict":
+        design = ["none"] * K
+    elif mode == "repair":
+        failure = ["none"] * K
+    return tuple(design), tuple(failure)
+
+
+class Engine:
+    """Algorithm 1 for one problem and configuration.
+
+    Args:
+      problem: the system.
+      config: run configuration.
+      mode: ``"full"`` (predict and repair), ``"predict"`` (designs frozen) or
+        ``"repair"`` (failures frozen).
+      designs, failures: initial populations (leading axis = chains); drawn from
+        the priors when omitted. In predict mode ``designs`` is required, in repair
+        mode ``failures`` is.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        config: RunConfig | None = None,
+        *,
+        mode: str = "full",
+        designs: PyTree | None = None,
+        failures: PyTree | None = None,
+    ):
+        if not isinstance(problem, Problem):
+            raise ProblemError(f"expected a mjx_robust.Problem, got {type(problem).__name__}")
+        if mode not in ("full", "predict", "repair"):
+            raise ConfigError(f"mode must be full, predict or repair; got {mode!r}")
+        problem.check()
+        self.problem = problem
+        self.config = config or RunConfig()
+        self.mode = mode
+        self._given_designs = designs
+        self._given_failures = failures
+        if mode == "predict" and designs is None:
+            raise ConfigError("predict mode needs designs")
+        if mode == "repair" and failures is None:
+            raise ConfigError("repair mode needs failures")
+        self.design_plan, self.failure_plan = _kernel_plan(self.config, mode)
+        self.lambdas = tempering_schedule(self.config.rounds, self.config.tempering)
+        self._design_kernels = tuple(sorted(set(self.design_plan) - {"none"}))
+        self._failure_kernels = tuple(sorted(set(self.failure_plan) - {"none"}))
+        self._round_fn = jax.jit(self._round)
+
+    # -- set-up ------------------------------------------------------------------
+    def _keys(self, key: jax.Array) -> dict[str, jax.Array]:
+        k_x, k_y, k_test, k_rounds = jax.random.split(key, 4)
+        return {"designs": k_x, "failures": k_y, "test": k_test, "rounds": k_rounds}
+
+    def init(self, key: jax.Array) -> EngineState:
+        """Initial populations (prior samples unless given) and step sizes."""
+        keys = self._keys(key)
+        cfg = self.config
+        designs = self._given_designs
+        if designs is None:
+            designs = sample_n(self.problem.design_prior, keys["designs"], cfg.n_designs)
+        failures = self._given_failures
+        if failures is None:
+            failures = sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures)
+        designs = jax.tree.map(jnp.asarray, designs)
+        failures = jax.tree.map(jnp.asarray, failures)
+        _leading(designs), _leading(failures)
+        return EngineState(
+            designs=designs,
+            failures=failures,
+            step_size_design=jnp.asarray(cfg.step_size_design, jnp.float32),
+            step_size_failure=jnp.asarray(cfg.step_size_failure, jnp.float32),
+            best_index=jnp.asarray(0, jnp.int32),
+        )
+
+    def test_set(self, key: jax.Array) -> PyTree:
+        return sample_n(self.problem.failure_prior, self._keys(key)["test"], self.config.test_samples)
+
+    # -- log-densities -----------------------------------------------------------
+    def _cost(self, x, y):
+        return self.problem.cost_scale * self.problem.cost(x, y)
+
+    def repair_logdensity(self, failures: PyTree, lam) -> Callable[[PyTree], jax.Array]:
+        prior = self.problem.design_prior
+
+        def logdensity(x):
+            costs = jax.vmap(lambda y: self._cost(x, y))(failures)
+            return prior.log_prob(x) - lam * jnp.mean(costs)
+
+        return logdensity
+
+    def _aggregate(self, costs: jax.Array) -> jax.Array:
+        cfg = self.config
+        if cfg.failure_aggregate == "min":
+            return jnp.min(costs)
+        if cfg.failure_aggregate == "mean":
+            return jnp.mean(costs)
+        s = cfg.softmin_sharpness  # -(1/s) log mean exp(-s J): the mean as s -> 0, the min as s -> inf
+        return -(jax.nn.logsumexp(-s * costs) - jnp.log(costs.shape[0])) / s
+
+    def predict_logdensity(self, designs: PyTree, lam) -> Callable[[PyTree], jax.Array]:
+        prior = self.problem.failure_prior
+
+        def logdensity(y):
+            costs = jax.vmap(lambda x: self._cost(x, y))(designs)
+            return prior.log_prob(y) + lam * self._aggregate(costs)
+
+        return logdensity
+
+    # -- one population's M steps ----------------------------------------------------
+    def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size):
+        """M steps of the round's kernel for every chain; returns positions and diagnostics."""
+        cfg = self.config
+        n = _leading(positions)
+        chain_keys = jax.random.split(key, n)
+        clip = cfg.grad_clip if cfg.grad_clip > 0 else None
+
+        def branch(name):
+            def run(positions):
+                sampler = samplers.KERNELS[name](logdensity_fn, step_size, clip)
+
+                def one_chain(position, chain_key):
+                    state = sampler.init(position)
+
+                    def body(state, step_key):
+                        state, info = sampler.step(step_key, state)
+                        return state, (info.acceptance_rate, info.grad_norm)
+
+                    state, (acc, gnorm) = jax.lax.scan(body, state, jax.random.split(chain_key, cfg.substeps))
+                    return state.position, state.logdensity, jnp.mean(acc), jnp.mean(gnorm)
+
+                return jax.vmap(one_chain)(positions, chain_keys)
+
+            return run
+
+        branches = [branch(name) for name in kernels]
+        if len(branches) == 1:
+            return branches[0](positions)
+        return jax.lax.switch(kernel_index, branches, positions)
+
+    def _adapt(self, step_size, accept, kernels, kernel_index):
+        cfg = self.config
+        if not cfg.adapt_step_size:
+            return step_size
+        targets = jnp.asarray(
+            [cfg.target_accept_mala if k == "mala" else cfg.target_accept_rmh if k == "rmh" else jnp.nan for k in kernels]
+        )
+        target = targets[kernel_index]
+        adapted = step_size * jnp.exp(cfg.adapt_rate * (accept - target))
+        return jnp.where(jnp.isfinite(target), adapted, step_size).astype(step_size.dtype)
+
+    # -- the round ---------------------------------------------------------------
+    def _round(self, state: EngineState, key, lam, design_kernel, failure_kernel, test_ys):
+        k_design, k_failure = jax.random.split(key)
+        designs, failures = state.designs, state.failures
+        nan = jnp.full((), jnp.nan, jnp.float32)
+        step_x, step_y = state.step_size_design, state.step_size_failure
+
+        # 1. repair against the current failures
+        repair_ld = self.repair_logdensity(failures, lam)
+        if self._design_kernels:
+            designs, _, x_acc, x_gnorm = self._advance(self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x)
+            x_acc_mean = jnp.mean(x_acc)
+            step_x = self._adapt(step_x, x_acc_mean, self._design_kernels, design_kernel)
+        else:
+            x_acc_mean, x_gnorm = nan, jnp.full((1,), jnp.nan)
+        x_logp = jax.vmap(repair_ld)(designs)
+        x_logp_clean = jnp.where(jnp.isfinite(x_logp), x_logp, -jnp.inf)
+        best = jnp.argmax(x_logp_clean).astype(jnp.int32)
+        best_design = _tree_index(designs, best)
+
+        # 2. predict against the updated designs
+        predict_ld = self.predict_logdensity(designs, lam)
+        if self._failure_kernels:
+            failures, _, y_acc, y_gnorm = self._advance(self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y)
+            y_acc_mean = jnp.mean(y_acc)
+            step_y = self._adapt(step_y, y_acc_mean, self._failure_kernels, failure_kernel)
+        else:
+            y_acc_mean, y_gnorm = nan, jnp.full((1,), jnp.nan)
+        y_logp = jax.vmap(predict_ld)(failures)
+
+        # diagnostics of the best design
+        level = self.problem.failure_level
+        test_costs = jax.vmap(lambda y: self.problem.cost(best_design, y))(test_ys)
+        pred_costs = jax.vmap(lambda y: self.problem.cost(best_design, y))(failures)
+
+        def rate(costs):
+            if level is None:
+                return nan
+            return jnp.mean((~jnp.isfinite(costs)) | (costs >= level)).astype(jnp.float32)
+
+        def finite_mean(v):
+            ok = jnp.isfinite(v)
+            return jnp.sum(jnp.where(ok, v, 0.0)) / jnp.maximum(jnp.sum(ok), 1)
+
+        diag = {
+            "lambda": lam,
+            "test_cost_mean": jnp.mean(test_costs),
+            "test_cost_max": jnp.max(test_costs),
+            "test_failure_rate": rate(test_costs),
+            "predicted_cost_mean": jnp.mean(pred_costs),
+            "predicted_cost_max": jnp.max(pred_costs),
+            "predicted_failure_rate": rate(pred_costs),
+            "design_accept": x_acc_mean,
+            "failure_accept": y_acc_mean,
+            "design_grad_norm": jnp.mean(x_gnorm),
+            "failure_grad_norm": jnp.mean(y_gnorm),
+            "design_logprob": finite_mean(x_logp),
+            "failure_logprob": finite_mean(y_logp),
+            "step_size_design": step_x,
+            "step_size_failure": step_y,
+            "best_index": best,
+        }
+        new_state = EngineState(designs, failures, step_x, step_y, best)
+        return new_state, {k: jnp.asarray(v, jnp.float32) for k, v in diag.items()}
+
+    def round_inputs(self, key: jax.Array, k: int):
+        """The traced arguments of round ``k`` (key, lambda, kernel indices)."""
+        round_key = jax.random.fold_in(self._keys(key)["rounds"], k)
+
+        def index(kernels, plan):
+            return jnp.asarray(kernels.index(plan[k]) if plan[k] in kernels else 0, jnp.int32)
+
+        return (
+            round_key,
+            jnp.asarray(self.lambdas[k], jnp.float32),
+            index(self._design_kernels, self.design_plan),
+            index(self._failure_kernels, self.failure_plan),
+        )
+
+    def step(self, state: EngineState, key: jax.Array, k: int, test_ys: PyTree) -> tuple[EngineState, dict[str, float]]:
+        """Run round ``k`` (0-based); returns the new state and that round's history row."""
+        t0 = time.perf_counter()
+        state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys)
+        diag = {name: float(v) for name, v in jax.device_get(diag).items()}
+        diag["round"] = float(k + 1)
+        diag["wall_time"] = time.perf_counter() - t0
+        return state, diag
+
+    def run(
+        self,
+        key: jax.Array,
+        *,
+        state: EngineState | None = None,
+        start_round: int = 0,
+        history: dict[str, Sequence[float]] | None = None,
+        callback: Callable[[int, EngineState, dict[str, list[float]]], None] | None = None,
+    ) -> RunResult:
+        """Run rounds ``start_round .. K-1``; ``callback(k, state, history)`` after each round.
+
+        Pass the ``state`` and ``history`` of a checkpoint to resume: the result is the
+        one an uninterrupted run gives.
+        """
+        initial = self.init(key)
+        if state is None:
+            state = initial
+        test_ys = self.test_set(key)
+        hist: dict[str, list[float]] = {name: list(history.get(name, [])) if history else [] for name in HISTORY_KEYS}
+        for k in range(start_round, self.config.rounds):
+            state, row = self.step(state, key, k, test_ys)
+            for name in HISTORY_KEYS:
+                hist[name].append(row[name])
+            if callback is not None:
+                callback(k, state, hist)
+        best = int(state.best_index)
+        return RunResult(
+            design=_tree_index(state.designs, best),
+            designs=state.designs,
+            failures=state.failures,
+            history={name: np.asarray(v, dtype=np.float64) for name, v in hist.items()},
+            config=self.config,
+            initial_designs=initial.designs,
+            initial_failures=initial.failures,
+            state=state,
+            rounds_done=self.config.rounds,
+        )
+
+
+def _config(config: RunConfig | None, overrides: dict[str, Any]) -> RunConfig:
+    config = config or RunConfig()
+    return config.replace(**overrides) if overrides else config
+
+
+def predict_and_repair(problem: Problem, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides) -> RunResult:
+    """Algorithm 1: a robust design and the failures predicted for it.
+
+    ``overrides`` are :class:`RunConfig` fields (``rounds=50, method="rmh"``, ...).
+    """
+    return Engine(problem, _config(config, overrides)).run(key, callback=callback)
+
+
+def predict_failures(problem: Problem, design: PyTree, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides) -> RunResult:
+    """Sample failures ``y ~ p(y | x)`` for one fixed design (no repair).
+
+    Runs ``rounds`` x ``substeps`` steps of the configured method's failure kernel
+    (MALA for ``mala``, RMH for ``rmh``, gradient ascent for ``gd``) on
+    ``n_failures`` chains. ``result.failures`` holds the samples.
+    """
+    cfg = _config(config, overrides)
+    if cfg.method == "dr":
+        raise ConfigError("predict_failures: method 'dr' does not predict; use mala, rmh or gd")
+    designs = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], design)
+    return Engine(problem, cfg.replace(n_designs=1), mode="predict", designs=designs).run(key, callback=callback)
+
+
+def repair_design(problem: Problem, failures: PyTree, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides) -> RunResult:
+    """Sample designs ``x ~ p(x | y_1..n)`` against fixed failures (leading axis = n); no prediction."""
+    cfg = _config(config, overrides)
+    n = _leading(failures)
+    return Engine(problem, cfg.replace(n_failures=n), mode="repair", failures=failures).run(key, callback=callback)

@@ -1,0 +1,169 @@
+"""Prior distributions over PyTree-valued parameters.
+
+A prior is any object with two pure methods:
+
+* ``sample(key) -> position``: one draw (a PyTree of arrays);
+* ``log_prob(position) -> scalar``: its log-density, up to a constant.
+
+The classes here cover what the paper's environments need; users may pass any
+object with the same two methods (see :func:`check_prior`). Populations are
+drawn with :func:`sample_n`, which vmaps ``sample`` over split keys, so a
+prior only ever describes one chain.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_robust.errors import ProblemError
+
+__all__ = [
+    "Prior",
+    "Normal",
+    "SmoothUniform",
+    "Joint",
+    "sample_n",
+    "check_prior",
+]
+
+PyTree = Any
+
+
+@runtime_checkable
+class Prior(Protocol):
+    """What the engine needs of a prior."""
+
+    def sample(self, key: jax.Array) -> PyTree: ...
+
+    def log_prob(self, x: PyTree) -> jax.Array: ...
+
+
+def _as_shape(shape: int | Sequence[int] | None, *arrays: Any) -> tuple[int, ...]:
+    if shape is None:
+        return tuple(np.broadcast_shapes(*(np.shape(a) for a in arrays)))
+    if isinstance(shape, (int, np.integer)):
+        return (int(shape),)
+    return tuple(int(s) for s in shape)
+
+
+class Normal:
+    """Independent Gaussians: ``x ~ N(loc, scale**2)`` elementwise.
+
+    Args:
+      loc, scale: arrays (or scalars) broadcast to ``shape``.
+      shape: shape of one sample; defaults to the broadcast shape of loc and scale.
+    """
+
+    def __init__(self, loc: Any = 0.0, scale: Any = 1.0, shape: int | Sequence[int] | None = None):
+        self.shape = _as_shape(shape, loc, scale)
+        scale_np = np.asarray(scale, dtype=float)
+        if not np.all(np.isfinite(scale_np)) or np.any(scale_np <= 0):
+            raise ProblemError(f"Normal prior: scale must be finite and > 0, got {scale!r}")
+        self.loc = jnp.broadcast_to(jnp.asarray(loc, jnp.float32), self.shape)
+        self.scale = jnp.broadcast_to(jnp.asarray(scale, jnp.float32), self.shape)
+
+    def sample(self, key: jax.Array) -> jax.Array:
+        return self.loc + self.scale * jax.random.normal(key, self.shape)
+
+    def log_prob(self, x: jax.Array) -> jax.Array:
+        z = (x - self.loc) / self.scale
+        return jnp.sum(-0.5 * z * z - jnp.log(self.scale) - 0.5 * math.log(2 * math.pi))
+
+    def __repr__(self) -> str:
+        return f"Normal(shape={self.shape})"
+
+
+class SmoothUniform:
+    """A uniform prior on a box whose walls are log-sigmoids, so gradients exist everywhere.
+
+    ``log_prob(x) = sum_i [log_sigmoid(k_i (x_i - low_i)) + log_sigmoid(k_i (high_i - x_i))] - log(width_i)``
+    with wall steepness ``k_i = sharpness / (high_i - low_i)``: inside the box the density
+    is flat to within ``exp(-sharpness * distance / width)``; outside, the log-density falls
+    linearly with slope ``k_i``, which MALA's drift follows back into the box.
+
+    Args:
+      low, high: bounds, broadcast to ``shape``; ``high > low`` everywhere.
+      shape: shape of one sample.
+      sharpness: wall steepness in units of 1/width (default 50: the wall is 2 % of the width).
+    """
+
+    def __init__(
+        self,
+        low: Any,
+        high: Any,
+        shape: int | Sequence[int] | None = None,
+        sharpness: float = 50.0,
+    ):
+        self.shape = _as_shape(shape, low, high)
+        lo = np.broadcast_to(np.asarray(low, dtype=float), self.shape)
+        hi = np.broadcast_to(np.asarray(high, dtype=float), self.shape)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ProblemError("SmoothUniform prior: bounds must be finite")
+        if np.any(hi <= lo):
+            bad = np.argwhere(hi <= lo)[0].tolist()
+            raise ProblemError(f"SmoothUniform prior: need high > low, but at index {bad} low={lo[tuple(bad)]} high={hi[tuple(bad)]}")
+        if not sharpness > 0:
+            raise ProblemError(f"SmoothUniform prior: sharpness must be > 0, got {sharpness}")
+        self.low = jnp.asarray(lo, jnp.float32)
+        self.high = jnp.asarray(hi, jnp.float32)
+        self.sharpness = float(sharpness)
+        self._k = jnp.asarray(self.sharpness / (hi - lo), jnp.float32)
+        self._log_width = jnp.asarray(np.log(hi - lo), jnp.float32)
+
+    def sample(self, key: jax.Array) -> jax.Array:
+        return jax.random.uniform(key, self.shape, minval=self.low, maxval=self.high)
+
+    def log_prob(self, x: jax.Array) -> jax.Array:
+        walls = jax.nn.log_sigmoid(self._k * (x - self.low)) + jax.nn.log_sigmoid(self._k * (self.high - x))
+        return jnp.sum(walls - self._log_width)
+
+    def __repr__(self) -> str:
+        return f"SmoothUniform(shape={self.shape}, sharpness={self.sharpness})"
+
+
+class Joint:
+    """Independent priors over the leaves of a PyTree (a dict, tuple or list of priors).
+
+    ``Joint({"w": Normal(0, 1, (3, 4)), "h": SmoothUniform(0, 1, ())})`` samples dicts
+    ``{"w": (3, 4) array, "h": scalar}``; each component gets its own key.
+    """
+
+    def __init__(self, components: Mapping[str, Any] | Sequence[Any]):
+        self.components = components
+        leaves, self._treedef = jax.tree.flatten(components, is_leaf=lambda p: isinstance(p, Prior) and not isinstance(p, (dict, list, tuple)))
+        if not leaves:
+            raise ProblemError("Joint prior needs at least one component")
+        for leaf in leaves:
+            check_prior(leaf, "Joint component")
+        self._leaves = leaves
+
+    def sample(self, key: jax.Array) -> PyTree:
+        keys = jax.random.split(key, len(self._leaves))
+        return jax.tree.unflatten(self._treedef, [p.sample(k) for p, k in zip(self._leaves, keys)])
+
+    def log_prob(self, x: PyTree) -> jax.Array:
+        parts = self._treedef.flatten_up_to(x)
+        return sum(p.log_prob(v) for p, v in zip(self._leaves, parts))
+
+    def __repr__(self) -> str:
+        return f"Joint({self.components!r})"
+
+
+def sample_n(prior: Prior, key: jax.Array, n: int) -> PyTree:
+    """Draw ``n`` independent samples, stacked along a new leading axis."""
+    return jax.vmap(prior.sample)(jax.random.split(key, n))
+
+
+def check_prior(prior: Any, what: str = "prior") -> None:
+    """Raise :class:`ProblemError` unless ``prior`` has callable ``sample`` and ``log_prob``."""
+    for method in ("sample", "log_prob"):
+        if not callable(getattr(prior, method, None)):
+            raise ProblemError(
+                f"{what} {prior!r} has no callable .{method}(); a prior needs "
+                "sample(key) -> position and log_prob(position) -> scalar"
+            )

@@ -1,0 +1,83 @@
+"""Rerun recordings of runs: helpers shared by the scenarios' recorders.
+
+A recording is written to a file with no viewer (``rr.save``); open it with
+``rerun failures.rrd``. The run's history is always logged as time series under
+``curves/...`` on the ``round`` timeline; a scenario's recorder adds its own
+drawing of the failure modes, typically under ``before/...`` and ``after/...``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+
+__all__ = ["recording", "log_history", "cost_colors", "CURVES"]
+
+#: History entries logged as curves.
+CURVES = (
+    "test_cost_mean",
+    "test_cost_max",
+    "predicted_cost_mean",
+    "predicted_cost_max",
+    "test_failure_rate",
+    "predicted_failure_rate",
+    "design_accept",
+    "failure_accept",
+)
+
+
+@contextlib.contextmanager
+def recording(path: str | os.PathLike, application_id: str = "mjx_robust") -> Iterator[Any]:
+    """Open a rerun recording that streams to ``path`` (written atomically on exit)."""
+    import rerun as rr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    rec = rr.RecordingStream(application_id)
+    try:
+        with rec:
+            rr.save(tmp, recording=rec)
+            yield rec
+            rec.flush()
+        rec.disconnect()
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def log_history(history: Mapping[str, Any]) -> None:
+    """Log the per-round curves on the ``round`` timeline."""
+    import rerun as rr
+
+    rounds = np.asarray(history.get("round", []), dtype=np.int64)
+    for name in CURVES:
+        values = np.asarray(history.get(name, []), dtype=np.float64)
+        if values.size == 0 or not np.isfinite(values).any():
+            continue
+        rr.send_columns(
+            f"curves/{name}",
+            indexes=[rr.TimeColumn("round", sequence=rounds[: values.size])],
+            columns=rr.Scalars.columns(scalars=values),
+        )
+
+
+def cost_colors(costs: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    """RGB colours (uint8, N x 3) from blue (low cost) to red (high cost)."""
+    costs = np.asarray(costs, dtype=np.float64)
+    finite = np.isfinite(costs)
+    lo = float(np.min(costs[finite])) if lo is None and finite.any() else (lo or 0.0)
+    hi = float(np.max(costs[finite])) if hi is None and finite.any() else (hi or 1.0)
+    t = np.clip((np.where(finite, costs, hi) - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+    red = (40 + 215 * t).astype(np.uint8)
+    blue = (255 - 215 * t).astype(np.uint8)
+    green = (60 * (1 - np.abs(2 * t - 1))).astype(np.uint8)
+    return np.stack([red, green, blue], axis=-1)

@@ -1,0 +1,197 @@
+"""MCMC kernels on PyTree positions: MALA, RMH and plain gradient steps ("quenching").
+
+Each sampler is a pair of pure functions, as in blackjax: ``init(position) ->
+state`` and ``step(key, state) -> (state, info)``, with the log-density and step
+size fixed by closure. Positions are arbitrary PyTrees (MLP weights, Bezier
+control points, dicts of arrays).
+
+What comes from blackjax and what is ours:
+
+* RMH is blackjax's additive-step random walk with a Gaussian proposal of standard
+  deviation ``sqrt(2 tau)`` (the paper's Algorithm 3).
+* MALA is blackjax's MALA kernel (Euler step of the overdamped Langevin diffusion
+  plus the asymmetric Metropolis-Hastings correction in log space) run on a
+  *sanitised* log-density (below).
+* The gradient step ``x + tau * grad`` used for quenching and for the GD and DR
+  baselines is ours (blackjax has no optimiser kernels).
+* :func:`sanitize` is ours: blackjax has no hook for repairing gradients. It wraps a
+  log-density so that (a) a NaN or inf value becomes ``-inf`` (such a proposal is
+  always rejected, and blackjax's acceptance already maps a NaN log-ratio to
+  rejection), (b) NaN or inf gradient entries become 0, and (c) optionally the
+  gradient is clipped to a global L2 norm. Because MALA's drift and its reverse-move
+  density both use the same repaired gradient, the chain still targets the exact
+  density: clipping changes the proposal, not the stationary distribution.
+
+A chain's position therefore never becomes NaN: proposals are built from finite
+positions, finite gradients and Gaussian noise, and a proposal whose log-density is
+not finite is rejected.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import blackjax
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "SamplerState",
+    "SamplerInfo",
+    "Sampler",
+    "sanitize",
+    "global_norm",
+    "mala",
+    "rmh",
+    "gradient_step",
+    "KERNELS",
+]
+
+PyTree = Any
+LogDensity = Callable[[PyTree], jax.Array]
+
+
+class SamplerState(NamedTuple):
+    """What the next step needs: the position, its log-density and gradient."""
+
+    position: PyTree
+    logdensity: jax.Array
+    logdensity_grad: PyTree
+
+
+class SamplerInfo(NamedTuple):
+    """Diagnostics of one step."""
+
+    acceptance_rate: jax.Array  # min(1, MH ratio); 1 for gradient steps that moved
+    is_accepted: jax.Array
+    grad_norm: jax.Array  # global L2 norm of the (repaired, unclipped) gradient at the start
+
+
+class Sampler(NamedTuple):
+    init: Callable[[PyTree], SamplerState]
+    step: Callable[[jax.Array, SamplerState], tuple[SamplerState, SamplerInfo]]
+
+
+def global_norm(tree: PyTree) -> jax.Array:
+    leaves = jax.tree.leaves(tree)
+    return jnp.sqrt(sum(jnp.sum(jnp.square(leaf)) for leaf in leaves))
+
+
+def _finite_or_neginf(value: jax.Array) -> jax.Array:
+    return jnp.where(jnp.isfinite(value), value, -jnp.inf)
+
+
+def _repair_grad(grad: PyTree, clip: float | jax.Array | None) -> PyTree:
+    grad = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, jnp.zeros_like(g)), grad)
+    if clip is None:
+        return grad
+    norm = global_norm(grad)
+    clip = jnp.asarray(clip, norm.dtype)
+    # clip <= 0 means "off"; the where keeps the scale at 1 then.
+    scale = jnp.where((clip > 0) & (norm > clip), clip / jnp.maximum(norm, 1e-30), 1.0)
+    return jax.tree.map(lambda g: g * scale.astype(g.dtype), grad)
+
+
+def sanitize(logdensity_fn: LogDensity, grad_clip: float | jax.Array | None = None) -> LogDensity:
+    """Wrap ``logdensity_fn``: non-finite values -> -inf, non-finite gradient entries -> 0,
+    gradient clipped to global norm ``grad_clip`` (``None`` or ``<= 0``: no clipping).
+
+    The wrapper is a ``jax.custom_jvp`` function, so ``jax.grad`` of it returns the
+    repaired gradient; it may close over traced values (the other population).
+    """
+
+    @jax.custom_jvp
+    def wrapped(position):
+        return _finite_or_neginf(logdensity_fn(position))
+
+    @wrapped.defjvp
+    def wrapped_jvp(primals, tangents):
+        (position,), (tangent,) = primals, tangents
+        value, grad = jax.value_and_grad(logdensity_fn)(position)
+        grad = _repair_grad(grad, grad_clip)
+        directional = sum(
+            jnp.vdot(g, t) for g, t in zip(jax.tree.leaves(grad), jax.tree.leaves(tangent))
+        )
+        return _finite_or_neginf(value), directional.astype(value.dtype)
+
+    return wrapped
+
+
+def _state_from(position: PyTree, logdensity_fn: LogDensity) -> SamplerState:
+    value, grad = jax.value_and_grad(logdensity_fn)(position)
+    return SamplerState(position, value, grad)
+
+
+def mala(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+    """Metropolis-adjusted Langevin: ``x' = x + tau g(x) + sqrt(2 tau) xi``, MH-corrected.
+
+    Uses blackjax's MALA kernel on the sanitised log-density.
+    """
+    target = sanitize(logdensity_fn, grad_clip)
+    kernel = blackjax.mala.build_kernel()
+
+    def init(position: PyTree) -> SamplerState:
+        return _state_from(position, target)
+
+    def step(key: jax.Array, state: SamplerState) -> tuple[SamplerState, SamplerInfo]:
+        bj_state = blackjax.mcmc.mala.MALAState(*state)
+        new, info = kernel(key, bj_state, target, step_size)
+        return SamplerState(*new), SamplerInfo(info.acceptance_rate, info.is_accepted, global_norm(state.logdensity_grad))
+
+    return Sampler(init, step)
+
+
+def rmh(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+    """Random-walk Metropolis-Hastings with proposal ``x' = x + sqrt(2 tau) xi`` (gradient-free).
+
+    Uses blackjax's additive-step random walk. ``grad_clip`` is accepted for a common
+    signature and ignored; the state's gradient slot holds zeros and no gradient is
+    ever computed.
+    """
+    target = lambda position: _finite_or_neginf(logdensity_fn(position))  # noqa: E731
+    kernel = blackjax.mcmc.random_walk.build_additive_step()
+    sigma = jnp.sqrt(2.0 * jnp.asarray(step_size, jnp.float32))
+
+    def random_step(key, position):
+        leaves, treedef = jax.tree.flatten(position)
+        keys = jax.random.split(key, len(leaves))
+        noise = [sigma.astype(leaf.dtype) * jax.random.normal(k, jnp.shape(leaf), leaf.dtype) for k, leaf in zip(keys, leaves)]
+        return jax.tree.unflatten(treedef, noise)
+
+    def init(position: PyTree) -> SamplerState:
+        return SamplerState(position, target(position), jax.tree.map(jnp.zeros_like, position))
+
+    def step(key: jax.Array, state: SamplerState) -> tuple[SamplerState, SamplerInfo]:
+        rw_state = blackjax.mcmc.random_walk.RWState(state.position, state.logdensity)
+        new, info = kernel(key, rw_state, target, random_step)
+        nan = jnp.full((), jnp.nan, jnp.float32)
+        return SamplerState(new.position, new.logdensity, state.logdensity_grad), SamplerInfo(info.acceptance_rate, info.is_accepted, nan)
+
+    return Sampler(init, step)
+
+
+def gradient_step(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+    """Noise-free gradient ascent on the log-density, ``x' = x + tau g(x)`` (quenching, GD, DR).
+
+    Always accepted, as in the paper, except that a step into a region where the
+    log-density is not finite is refused (the chain stays put), so an invalid region
+    cannot capture it. ``acceptance_rate`` reports 1 for a move, 0 for a refusal.
+    """
+    target = sanitize(logdensity_fn, grad_clip)
+
+    def init(position: PyTree) -> SamplerState:
+        return _state_from(position, target)
+
+    def step(key: jax.Array, state: SamplerState) -> tuple[SamplerState, SamplerInfo]:
+        del key
+        proposed = jax.tree.map(lambda x, g: x + jnp.asarray(step_size, x.dtype) * g, state.position, state.logdensity_grad)
+        new = _state_from(proposed, target)
+        ok = jnp.isfinite(new.logdensity) | ~jnp.isfinite(state.logdensity)
+        chosen = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, state)
+        return SamplerState(*chosen), SamplerInfo(ok.astype(jnp.float32), ok, global_norm(state.logdensity_grad))
+
+    return Sampler(init, step)
+
+
+#: Kernels by name, as the engine selects them.
+KERNELS: dict[str, Callable[..., Sampler]] = {"mala": mala, "rmh": rmh, "grad": gradient_step}

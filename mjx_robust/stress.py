@@ -1,0 +1,109 @@
+"""Stress test: a design against many prior samples of the exogenous parameters.
+
+The samples are drawn one key per sample index (``fold_in(key, i)``), so the
+numbers do not depend on the batch size or on how many devices share the work.
+Batches of fixed size go through one compiled function, so memory stays bounded
+whatever ``n``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_robust.problem import Problem
+
+__all__ = ["stress_test", "stress_costs", "wilson_interval", "QUANTILES"]
+
+QUANTILES = (50.0, 90.0, 99.0, 99.9)
+
+
+def wilson_interval(failures: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95 % Wilson score interval for a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = failures / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _batch_fn(problem: Problem, batch: int, sharding=None):
+    def costs(design, key, start):
+        idx = start + jnp.arange(batch, dtype=jnp.uint32)
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(idx)
+        if sharding is not None:
+            keys = jax.lax.with_sharding_constraint(keys, sharding)
+        ys = jax.vmap(problem.failure_prior.sample)(keys)
+        return jax.vmap(lambda y: problem.cost(design, y))(ys)
+
+    return jax.jit(costs)
+
+
+def stress_costs(problem: Problem, design: Any, key: jax.Array, n: int, batch: int = 10_000, sharding=None) -> np.ndarray:
+    """Costs ``J(design, y_i)`` for ``n`` prior samples ``y_i``, in batches of ``batch``."""
+    batch = max(1, min(batch, n))
+    if sharding is not None:
+        count = sharding.mesh.size
+        batch = int(math.ceil(batch / count) * count)
+    fn = _batch_fn(problem, batch, sharding)
+    out = []
+    for start in range(0, n, batch):
+        out.append(np.asarray(fn(design, key, jnp.uint32(start))))
+    return np.concatenate(out)[:n].astype(np.float64)
+
+
+def stress_test(
+    problem: Problem,
+    design: Any,
+    key: jax.Array,
+    *,
+    n: int = 100_000,
+    batch: int = 10_000,
+    predicted_failures: Any | None = None,
+    sharding=None,
+) -> dict[str, Any]:
+    """Evaluate ``design`` on ``n`` prior samples and compare with its predicted failures.
+
+    Returns a JSON-ready dict: cost on the predicted failures (min, mean, max), the
+    observed quantiles and max, ``p_worse_than_predicted`` (the fraction of random
+    samples whose cost exceeds the worst predicted failure), and the failure rate
+    (``J >= problem.failure_level``) with a 95 % Wilson interval. A non-finite cost
+    counts as a failure and as worse than any prediction; their number is reported.
+    """
+    costs = stress_costs(problem, design, key, n, batch, sharding)
+    nonfinite = ~np.isfinite(costs)
+    worst = np.where(nonfinite, np.inf, costs)
+    report: dict[str, Any] = {
+        "samples": int(n),
+        "nonfinite": int(nonfinite.sum()),
+        "observed": {
+            "mean": float(np.mean(costs[~nonfinite])) if (~nonfinite).any() else float("nan"),
+            "min": float(np.min(worst)),
+            **{f"q{q:g}": float(np.percentile(worst, q)) for q in QUANTILES},
+            "max": float(np.max(worst)),
+        },
+    }
+    if predicted_failures is not None:
+        pred = np.asarray(jax.vmap(lambda y: problem.cost(design, y))(predicted_failures), dtype=np.float64)
+        pred_worst = float(np.max(np.where(np.isfinite(pred), pred, np.inf)))
+        report["predicted"] = {
+            "count": int(pred.size),
+            "min": float(np.min(pred)),
+            "mean": float(np.mean(pred)),
+            "max": pred_worst,
+        }
+        report["p_worse_than_predicted"] = float(np.mean(worst > pred_worst))
+    level = problem.failure_level
+    if level is not None:
+        fails = int(np.sum(nonfinite | (costs >= level)))
+        lo, hi = wilson_interval(fails, n)
+        report["failure_level"] = float(level)
+        report["failure_rate"] = fails / n
+        report["failure_rate_ci95"] = [lo, hi]
+    return report

@@ -1,0 +1,1 @@
+"""MJCF models shipped with mjx_robust (installed as ``mjx_robust.models``)."""
