@@ -16,7 +16,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-__all__ = ["recording", "log_history", "cost_colors", "CURVES"]
+__all__ = ["recording", "log_history", "cost_colors", "entity_paths", "CURVES"]
 
 #: History entries logged as curves.
 CURVES = (
@@ -81,3 +81,10 @@ def cost_colors(costs: np.ndarray, lo: float | None = None, hi: float | None = N
     blue = (255 - 215 * t).astype(np.uint8)
     green = (60 * (1 - np.abs(2 * t - 1))).astype(np.uint8)
     return np.stack([red, green, blue], axis=-1)
+
+
+def entity_paths(path: str | os.PathLike) -> list[str]:
+    """The entity paths stored in a recording file, read back with rerun's own reader."""
+    from rerun.chunk import RrdReader
+
+    return list(RrdReader(str(path)).store().schema().entity_paths())
