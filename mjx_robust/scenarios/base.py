@@ -43,6 +43,9 @@ class ScenarioSpec:
       record: optional ``(scenario, artifacts) -> None``, called with a rerun
         recording open; draws the failure modes. Without one, the cost curves are
         logged.
+      smoke: overrides (scenario params and run keys) giving a tiny version of the
+        scenario that compiles and runs in seconds on 2 CPU cores: the shared
+        contract test and the CLI tests use it.
       validate: optional ``(scenario, artifacts, backend, samples, seed) -> dict``:
         replays the initial and repaired designs on another simulator back end
         (``mjx-robust validate``); the dict is written to ``validation.json``.
@@ -55,6 +58,7 @@ class ScenarioSpec:
     make_problem: Callable[[Mapping[str, Any]], Problem]
     record: Callable[["Scenario", Artifacts], None] | None = None
     validate: Callable[..., dict] | None = None
+    smoke: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def build(self, params: Mapping[str, Any] | None = None, run_overrides: Mapping[str, Any] | None = None) -> "Scenario":
         merged = dict(self.params)

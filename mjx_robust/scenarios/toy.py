@@ -73,5 +73,6 @@ SCENARIOS = [
             "quench_rounds": 0,
         },
         make_problem=make_problem,
+        smoke={"rounds": 3, "substeps": 3, "n_designs": 4, "n_failures": 4, "test_samples": 16},
     )
 ]
