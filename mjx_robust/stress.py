@@ -30,7 +30,16 @@ def wilson_interval(failures: int, n: int, z: float = 1.959963984540054) -> tupl
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    lo = 0.0 if failures == 0 else max(0.0, centre - half)
+    hi = 1.0 if failures == n else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def _quantile(values: np.ndarray, q: float) -> float:
+    """Percentile ``q`` with +inf entries kept as +inf (no inf - inf interpolation)."""
+    big = np.finfo(np.float64).max
+    out = float(np.percentile(np.minimum(values, big), q))
+    return math.inf if out >= big else out
 
 
 def _batch_fn(problem: Problem, batch: int, sharding=None):
@@ -85,7 +94,7 @@ def stress_test(
         "observed": {
             "mean": float(np.mean(costs[~nonfinite])) if (~nonfinite).any() else float("nan"),
             "min": float(np.min(worst)),
-            **{f"q{q:g}": float(np.percentile(worst, q)) for q in QUANTILES},
+            **{f"q{q:g}": _quantile(worst, q) for q in QUANTILES},
             "max": float(np.max(worst)),
         },
     }

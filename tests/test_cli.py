@@ -1,0 +1,201 @@
+"""The mjx-robust command line, run folders, kill-and-resume, and the stress test."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_robust as mr
+from mjx_robust import results as io
+from mjx_robust.cli import main
+from mjx_robust.recording import entity_paths
+from mjx_robust.stress import stress_costs, stress_test, wilson_interval
+
+SMOKE = ["--set", "rounds=3", "--set", "substeps=3", "--set", "n_designs=3", "--set", "n_failures=3", "--set", "test_samples=8"]
+VOLATILE = {"wall_time_s", "main_wall_time_s", "resumed_at_round", "device"}
+
+
+def cli(*args):
+    """Run the installed console script; returns (rc, stdout, stderr)."""
+    exe = Path(sys.executable).with_name("mjx-robust")
+    proc = subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=300)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+@pytest.mark.parametrize("method", ["mala", "rmh", "gd", "dr"])
+def test_every_method_runs_and_writes_results(tmp_path, method, capsys):
+    out = tmp_path / method
+    assert main(["run", "toy-gaussian", "--method", method, "--seed", "1", "--out", str(out), "--quiet", *SMOKE]) == 0
+    summary = io.read_json(out / "summary.json")
+    assert summary["method"] == method and summary["scenario"] == "toy-gaussian" and summary["seed"] == 1
+    assert summary["config"]["rounds"] == 3 and "jax" in summary["versions"] and "mujoco" in summary["versions"]
+    assert summary["device"]["platform"] == "cpu"
+    hist = io.read_npz(out / "history.npz")
+    assert hist["test_cost_mean"].shape == (3,)
+    pops = io.read_npz(out / "populations.npz")
+    assert pops["designs/0"].shape == (3, 2) and pops["failures/0"].shape == (3, 2)
+    paths = entity_paths(out / "failures.rrd")
+    assert "/curves/test_cost_mean" in paths
+    assert not (out / "checkpoint.npz").exists()
+    assert main(["stress-test", str(out), "--samples", "5000"]) == 0
+    report = io.read_json(out / "stress_test.json")
+    assert report["samples"] == 5000 and 0 <= report["p_worse_than_predicted"] <= 1
+    lo, hi = report["failure_rate_ci95"]
+    assert lo <= report["failure_rate"] <= hi
+
+
+def test_console_script_run_then_stress_test(tmp_path):
+    out = tmp_path / "run"
+    rc, stdout, stderr = cli("run", "toy-gaussian", "--method", "mala", "--seed", "0", "--out", str(out), *SMOKE)
+    assert rc == 0, stderr
+    assert "test cost" in stdout
+    rc, stdout, stderr = cli("stress-test", str(out), "--samples", "2000")
+    assert rc == 0, stderr
+    assert "P(worse than predicted)" in stdout
+    rc, stdout, _ = cli("list")
+    assert rc == 0 and "toy-gaussian" in stdout
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["run", "no-such-scenario", "--out", "{tmp}/a"], "unknown scenario 'no-such-scenario'"),
+        (["run", "toy-gaussian", "--out", "{tmp}/b", "--set", "roundz=3"], "unknown key 'roundz'"),
+        (["run", "toy-gaussian", "--out", "{tmp}/c", "--set", "rounds=three"], "rounds must be an integer"),
+        (["run", "toy-gaussian", "--out", "{tmp}/d", "--set", "step_size_design=-0.1"], "step_size_design must be a positive"),
+        (["run", "toy-gaussian", "--out", "{tmp}/e", "--set", "novalue"], "--set expects key=value"),
+        (["stress-test", "{tmp}/missing"], "not a run folder"),
+        (["run", "toy-gaussian", "--out", "{tmp}/f", "--method", "sgd"], "invalid choice"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, args, needle, capsys):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    with pytest.raises(SystemExit) if "sgd" in args else _nullcontext() as exc:
+        rc = main(args)
+    rc = exc.value.code if "sgd" in args else rc
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert needle in lines[0] and "Traceback" not in err
+
+
+def test_unreadable_run_folder_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "summary.json").write_text("{not json")
+    assert main(["stress-test", str(bad)]) == 2
+    assert "not readable JSON" in capsys.readouterr().err
+
+
+def test_refuses_to_overwrite_and_resume_mismatch(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", *SMOKE]) == 0
+    assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", *SMOKE]) == 2
+    assert "already holds a finished run" in capsys.readouterr().err
+    (out / "summary.json").unlink()
+    assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", "--seed", "5", "--resume", *SMOKE]) == 2
+    assert "started with seed=0" in capsys.readouterr().err
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _strip(summary):
+    return {k: v for k, v in summary.items() if k not in VOLATILE}
+
+
+def test_sigkill_mid_run_then_resume_gives_same_summary(tmp_path):
+    args = ["toy-gaussian", "--method", "mala", "--seed", "3", "--quiet", "--no-record",
+            "--set", "rounds=150", "--set", "substeps=20", "--set", "n_designs=64", "--set", "n_failures=256",
+            "--set", "quench_rounds=10", "--set", "tempering=5", "--set", "test_samples=16", "--set", "before_rounds=2"]
+    killed = tmp_path / "killed"
+    exe = Path(sys.executable).with_name("mjx-robust")
+    proc = subprocess.Popen([str(exe), "run", *args, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    ck = killed / "checkpoint.npz"
+    deadline = time.time() + 240
+    done_rounds = 0
+    while time.time() < deadline:
+        if ck.exists():
+            try:
+                done_rounds = int(np.load(ck)["next_round"])
+            except Exception:
+                done_rounds = 0  # being replaced; atomic rename means the next read succeeds
+            if done_rounds >= 10:
+                break
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "summary.json").exists(), "the run finished before it could be killed; make it longer"
+    assert 10 <= done_rounds < 150
+    # the checkpoint left behind is a complete, readable file
+    assert int(np.load(ck)["next_round"]) >= done_rounds
+
+    assert main(["run", *args, "--out", str(killed), "--resume"]) == 0
+    resumed = io.read_json(killed / "summary.json")
+    assert resumed["resumed_at_round"] >= 10
+
+    straight = tmp_path / "straight"
+    assert main(["run", *args, "--out", str(straight)]) == 0
+    uninterrupted = io.read_json(straight / "summary.json")
+    assert _strip(resumed) == _strip(uninterrupted)
+    h1, h2 = io.read_npz(killed / "history.npz"), io.read_npz(straight / "history.npz")
+    for key in h1:
+        if key != "wall_time":
+            np.testing.assert_array_equal(h1[key], h2[key], err_msg=key)
+    p1, p2 = io.read_npz(killed / "populations.npz"), io.read_npz(straight / "populations.npz")
+    assert set(p1) == set(p2)
+    for key in p1:
+        np.testing.assert_array_equal(p1[key], p2[key], err_msg=key)
+
+
+def test_stress_test_is_batch_independent_and_reports_correctly():
+    sc = mr.scenarios.load("toy-gaussian")
+    design = jnp.array([0.5, -0.5])
+    key = jax.random.key(11)
+    c1 = stress_costs(sc.problem, design, key, 1000, batch=128)
+    c2 = stress_costs(sc.problem, design, key, 1000, batch=1000)
+    np.testing.assert_array_equal(c1, c2)
+    failures = jnp.array([[3.0, 0.0], [0.0, 0.0]])
+    rep = stress_test(sc.problem, design, key, n=1000, batch=300, predicted_failures=failures)
+    worst = float(sc.problem.cost(design, failures[0]))
+    assert rep["predicted"]["max"] == pytest.approx(worst, rel=1e-6)
+    assert rep["p_worse_than_predicted"] == pytest.approx(np.mean(c1 > worst))
+    assert rep["failure_rate"] == pytest.approx(np.mean(c1 >= sc.problem.failure_level))
+    assert rep["observed"]["max"] == pytest.approx(c1.max())
+    assert rep["observed"]["q99"] == pytest.approx(np.percentile(c1, 99))
+
+
+def test_stress_test_counts_nonfinite_costs_as_failures():
+    problem = mr.Problem(
+        cost=lambda x, y: jnp.where(y[0] > 1.0, jnp.nan, y[0]),
+        design_prior=mr.priors.Normal(0, 1, (1,)),
+        failure_prior=mr.priors.Normal(0, 1, (1,)),
+        failure_level=5.0,
+    )
+    rep = stress_test(problem, jnp.zeros(1), jax.random.key(0), n=4000, batch=1000)
+    assert rep["nonfinite"] > 400  # P(y > 1) = 0.159
+    assert rep["failure_rate"] == pytest.approx(rep["nonfinite"] / 4000)
+    assert rep["observed"]["max"] == float("inf")
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(0, 100)
+    assert lo == 0.0 and 0.03 < hi < 0.04
+    lo, hi = wilson_interval(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-3) and hi == pytest.approx(0.5962, abs=1e-3)

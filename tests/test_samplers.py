@@ -1,0 +1,195 @@
+"""Statistical tests of the MCMC kernels against known targets.
+
+Each test runs many independent chains (vmap) from an over-dispersed start and
+compares the chains' final positions with the target. The final states of
+independent chains are independent draws, so the Monte-Carlo standard error of a
+mean is sd / sqrt(chains); tolerances are Z = 5 standard errors (a false alarm
+about once in 1.7 million checks), not tuned to a seed.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from mjx_robust import samplers
+
+Z = 5.0
+CHAINS = 4000
+
+
+def run_chains(kernel, logdensity, init, key, steps, step_size, **kw):
+    sampler = kernel(logdensity, step_size, **kw)
+
+    def chain(x0, k):
+        state = sampler.init(x0)
+
+        def body(s, kk):
+            s, info = sampler.step(kk, s)
+            return s, info.acceptance_rate
+
+        state, acc = jax.lax.scan(body, state, jax.random.split(k, steps))
+        return state.position, acc.mean()
+
+    keys = jax.random.split(key, init.shape[0])
+    return jax.jit(jax.vmap(chain))(init, keys)
+
+
+def check_mean_cov(samples, mean, cov):
+    samples = np.asarray(samples, dtype=np.float64)
+    n, d = samples.shape
+    mean, cov = np.asarray(mean, float), np.asarray(cov, float)
+    sd = np.sqrt(np.diag(cov))
+    z_mean = (samples.mean(0) - mean) / (sd / np.sqrt(n))
+    assert np.all(np.abs(z_mean) < Z), f"mean off: z = {z_mean}"
+    emp = np.cov(samples, rowvar=False).reshape(d, d)
+    # standard error of a sample covariance entry: sqrt((S_ii S_jj + S_ij^2) / n)
+    se = np.sqrt((np.outer(np.diag(cov), np.diag(cov)) + cov**2) / n)
+    z_cov = (emp - cov) / se
+    assert np.all(np.abs(z_cov) < Z), f"covariance off: z = {z_cov}"
+
+
+def gaussian_logdensity(mean, cov):
+    prec = jnp.linalg.inv(jnp.asarray(cov, jnp.float32))
+    mean = jnp.asarray(mean, jnp.float32)
+
+    def logdensity(x):
+        d = x - mean
+        return -0.5 * d @ prec @ d
+
+    return logdensity
+
+
+@pytest.mark.parametrize("kernel,steps,step", [(samplers.mala, 150, 0.3), (samplers.rmh, 400, 0.3)])
+def test_gaussian_1d(kernel, steps, step):
+    mean, cov = np.array([1.5]), np.array([[0.49]])
+    init = jax.random.normal(jax.random.key(1), (CHAINS, 1)) * 3.0
+    x, acc = run_chains(kernel, gaussian_logdensity(mean, cov), init, jax.random.key(2), steps, step)
+    assert 0.2 < float(acc.mean()) < 1.0
+    check_mean_cov(x, mean, cov)
+
+
+@pytest.mark.parametrize("kernel,steps,step", [(samplers.mala, 300, 0.08), (samplers.rmh, 800, 0.1)])
+def test_gaussian_2d_correlated(kernel, steps, step):
+    mean = np.array([-1.0, 2.0])
+    cov = np.array([[1.0, 0.8], [0.8, 1.0]])
+    init = jax.random.normal(jax.random.key(3), (CHAINS, 2)) * 3.0
+    x, _ = run_chains(kernel, gaussian_logdensity(mean, cov), init, jax.random.key(4), steps, step)
+    check_mean_cov(x, mean, cov)
+
+
+@pytest.mark.parametrize("kernel,steps,step", [(samplers.mala, 600, 0.02), (samplers.rmh, 2500, 0.004)])
+def test_gaussian_50d(kernel, steps, step):
+    d = 50
+    scales = np.linspace(0.5, 1.5, d)
+    mean = np.linspace(-2, 2, d)
+    cov = np.diag(scales**2)
+    init = jnp.asarray(mean) + jax.random.normal(jax.random.key(5), (CHAINS // 2, d)) * 2.0
+    x, acc = run_chains(kernel, gaussian_logdensity(mean, cov), init, jax.random.key(6), steps, step)
+    x = np.asarray(x, float)
+    n = x.shape[0]
+    z_mean = (x.mean(0) - mean) / (scales / np.sqrt(n))
+    assert np.all(np.abs(z_mean) < Z), f"50-D mean off: max |z| = {np.abs(z_mean).max():.2f}"
+    var = x.var(0, ddof=1)
+    z_var = (var - scales**2) / (scales**2 * np.sqrt(2.0 / (n - 1)))
+    assert np.all(np.abs(z_var) < Z), f"50-D variance off: max |z| = {np.abs(z_var).max():.2f}"
+
+
+def mixture_logdensity(x):
+    # 0.3 N(-1, 0.6^2) + 0.7 N(1.2, 0.6^2): modes close enough for chains to cross
+    comp = jnp.stack([
+        jnp.log(0.3) + stats_norm_logpdf(x[0], -1.0, 0.6),
+        jnp.log(0.7) + stats_norm_logpdf(x[0], 1.2, 0.6),
+    ])
+    return jax.nn.logsumexp(comp)
+
+
+def stats_norm_logpdf(x, mu, sd):
+    return -0.5 * ((x - mu) / sd) ** 2 - jnp.log(sd) - 0.5 * jnp.log(2 * jnp.pi)
+
+
+def mixture_cdf(x):
+    return 0.3 * stats.norm.cdf(x, -1.0, 0.6) + 0.7 * stats.norm.cdf(x, 1.2, 0.6)
+
+
+@pytest.mark.parametrize("kernel,steps,step", [(samplers.mala, 800, 0.2), (samplers.rmh, 1500, 0.3)])
+def test_two_component_mixture_ks(kernel, steps, step):
+    init = jax.random.normal(jax.random.key(7), (CHAINS, 1)) * 2.5
+    x, _ = run_chains(kernel, mixture_logdensity, init, jax.random.key(8), steps, step)
+    result = stats.kstest(np.asarray(x[:, 0], float), mixture_cdf)
+    # KS at 4000 draws: p < 1e-4 would reject a correct sampler once in 10,000 runs
+    assert result.pvalue > 1e-4, f"KS statistic {result.statistic:.4f}, p = {result.pvalue:.2e}"
+    # and it is not merely the closest single Gaussian: the weight left of 0.1 is the mixture's
+    left = float(np.mean(np.asarray(x[:, 0]) < 0.1))
+    expected = mixture_cdf(0.1)
+    assert abs(left - expected) < Z * np.sqrt(expected * (1 - expected) / CHAINS)
+
+
+def nan_region_logdensity(x):
+    # Standard normal, but NaN for x > 1 and a NaN gradient for x < -1.5 (sqrt of a negative)
+    base = -0.5 * jnp.sum(x**2)
+    base = base + 0.0 * jnp.sqrt(jnp.maximum(-1.5 - x[0], 0.0) * 0 + (x[0] + 1.5))
+    return jnp.where(x[0] > 1.0, jnp.nan, base)
+
+
+@pytest.mark.parametrize("kernel", [samplers.mala, samplers.rmh, samplers.gradient_step])
+def test_nan_region_never_yields_nan_chain(kernel):
+    init = jnp.concatenate([jnp.zeros((200, 1)), jnp.full((56, 1), 2.0)])  # some start inside the NaN region
+    sampler = kernel(nan_region_logdensity, 0.5)
+
+    def chain(x0, k):
+        state = sampler.init(x0)
+
+        def body(s, kk):
+            s, _ = sampler.step(kk, s)
+            return s, s.position
+
+        _, path = jax.lax.scan(body, state, jax.random.split(k, 200))
+        return path
+
+    paths = np.asarray(jax.jit(jax.vmap(chain))(init, jax.random.split(jax.random.key(9), init.shape[0])))
+    assert np.all(np.isfinite(paths)), "a chain position became NaN/inf"
+    # chains that started valid never enter the NaN region
+    assert np.all(paths[:200] <= 1.0)
+
+
+def test_sanitize_repairs_and_clips_gradients():
+    def ld(x):
+        return -jnp.sum(1e3 * x**2) + jnp.sqrt(x[1])  # sqrt' is inf at 0 and NaN below
+
+    f = samplers.sanitize(ld, grad_clip=10.0)
+    g = jax.grad(f)(jnp.array([3.0, -1.0]))
+    assert np.all(np.isfinite(np.asarray(g)))
+    assert float(samplers.global_norm(g)) == pytest.approx(10.0, rel=1e-5)
+    assert float(f(jnp.array([3.0, -1.0]))) == -np.inf  # NaN value -> -inf
+    # unclipped where the norm is below the threshold
+    g_small = jax.grad(samplers.sanitize(ld, grad_clip=1e5))(jnp.array([1e-3, 1.0]))
+    raw = jax.grad(ld)(jnp.array([1e-3, 1.0]))
+    np.testing.assert_allclose(np.asarray(g_small), np.asarray(raw), rtol=1e-6)
+
+
+def test_mala_with_clipped_gradients_still_targets_exact_density():
+    # Clipping alters the drift but the MH correction uses the same drift both ways.
+    mean, cov = np.array([0.5]), np.array([[0.25]])
+    init = jax.random.normal(jax.random.key(10), (CHAINS, 1)) * 2.0
+    x, _ = run_chains(samplers.mala, gaussian_logdensity(mean, cov), init, jax.random.key(11), 300, 0.1, grad_clip=0.5)
+    check_mean_cov(x, mean, cov)
+
+
+def test_pytree_positions():
+    def ld(p):
+        return -0.5 * (jnp.sum(p["w"] ** 2) + jnp.sum((p["b"] - 1.0) ** 2))
+
+    init = {"w": jnp.zeros((CHAINS // 4, 3, 2)), "b": jnp.zeros((CHAINS // 4, 4))}
+    sampler = samplers.mala(ld, 0.3)
+
+    def chain(x0, k):
+        state = sampler.init(x0)
+        state, _ = jax.lax.scan(lambda s, kk: sampler.step(kk, s), state, jax.random.split(k, 100))
+        return state.position
+
+    out = jax.jit(jax.vmap(chain))(init, jax.random.split(jax.random.key(12), CHAINS // 4))
+    n = CHAINS // 4
+    assert abs(float(out["b"].mean()) - 1.0) < Z / np.sqrt(n * 4)
+    assert out["w"].shape == (n, 3, 2)
