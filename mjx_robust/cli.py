@@ -99,7 +99,7 @@ def _cmd_run(args) -> int:
 def _cmd_stress(args) -> int:
     from mjx_robust.runner import stress_test_run
 
-    report = stress_test_run(args.run_dir, samples=args.samples, batch=args.batch)
+    report = stress_test_run(args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices)
     obs = report["observed"]
     line = f"stress test ({report['samples']} samples): observed q50 {obs['q50']:.4g} q99 {obs['q99']:.4g} max {obs['max']:.4g}"
     if "predicted" in report:
@@ -168,12 +168,15 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
     p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_distributed(p_run)
     p_run.set_defaults(func=_cmd_run)
 
     p_st = sub.add_parser("stress-test", help="evaluate a finished run's design on many prior samples")
     p_st.add_argument("run_dir")
     p_st.add_argument("--samples", type=int, default=None, help="default: the scenario's stress_samples (100000)")
     p_st.add_argument("--batch", type=int, default=None, help="samples per compiled batch")
+    p_st.add_argument("--devices", default="all", help="'all' (default) or a number of devices to split the samples over")
+    _add_distributed(p_st)
     p_st.set_defaults(func=_cmd_stress)
 
     p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
@@ -185,10 +188,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_distributed(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("several processes (jax.distributed; see README)")
+    g.add_argument("--coordinator", default=None, help="host:port of process 0 (or MJX_ROBUST_COORDINATOR)")
+    g.add_argument("--num-processes", type=int, default=None, help="number of processes (or MJX_ROBUST_NUM_PROCESSES)")
+    g.add_argument("--process-id", type=int, default=None, help="this process's index (or MJX_ROBUST_PROCESS_ID)")
+
+
+def _maybe_distributed(args) -> None:
+    import os
+
+    wanted = getattr(args, "coordinator", None) or getattr(args, "num_processes", None) or os.environ.get("MJX_ROBUST_COORDINATOR")
+    if wanted:
+        from mjx_robust.sharding import initialize_distributed
+
+        initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _maybe_distributed(args)
         return int(args.func(args) or 0)
     except MjxRobustError as exc:
         sys.stderr.write(f"mjx-robust: error: {exc}\n")

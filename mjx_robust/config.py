@@ -51,6 +51,7 @@ class RunConfig:
     stress_samples: int = 100_000  # samples in the stress test
     stress_batch: int = 10_000  # samples per compiled batch in the stress test (bounds memory)
     before_rounds: int = -1  # rounds of predict-only against the initial design, for "before repair"; -1 = rounds
+    devices: str = "all"  # local devices to split the chains over: "all" (largest count dividing both populations) or N
 
     # -- validation --------------------------------------------------------------
     def __post_init__(self) -> None:
@@ -78,6 +79,9 @@ class RunConfig:
         for name in ("target_accept_mala", "target_accept_rmh"):
             if not 0 < getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be in (0, 1); got {getattr(self, name)}")
+        from mjx_robust.sharding import _parse
+
+        _parse(self.devices)
         if self.before_rounds < -1:
             raise ConfigError(f"before_rounds must be >= 0, or -1 for 'rounds'; got {self.before_rounds}")
 

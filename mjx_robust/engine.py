@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_robust import samplers
+from mjx_robust import samplers, sharding
 from mjx_robust.config import RunConfig
 from mjx_robust.errors import ConfigError, ProblemError
 from mjx_robust.priors import sample_n
@@ -197,6 +197,10 @@ class Engine:
             raise ConfigError("predict mode needs designs")
         if mode == "repair" and failures is None:
             raise ConfigError("repair mode needs failures")
+        n_x = _leading(designs) if designs is not None else self.config.n_designs
+        n_y = _leading(failures) if failures is not None else self.config.n_failures
+        self.device_count = sharding.resolve_device_count(self.config.devices, (n_x, n_y))
+        self.mesh = sharding.make_mesh(self.device_count)
         self.design_plan, self.failure_plan = _kernel_plan(self.config, mode)
         self.lambdas = tempering_schedule(self.config.rounds, self.config.tempering)
         self._design_kernels = tuple(sorted(set(self.design_plan) - {"none"}))
@@ -218,19 +222,39 @@ class Engine:
         failures = self._given_failures
         if failures is None:
             failures = sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures)
-        designs = jax.tree.map(jnp.asarray, designs)
-        failures = jax.tree.map(jnp.asarray, failures)
         _leading(designs), _leading(failures)
-        return EngineState(
-            designs=designs,
-            failures=failures,
-            step_size_design=jnp.asarray(cfg.step_size_design, jnp.float32),
-            step_size_failure=jnp.asarray(cfg.step_size_failure, jnp.float32),
-            best_index=jnp.asarray(0, jnp.int32),
+        return self.place(
+            EngineState(
+                designs=designs,
+                failures=failures,
+                step_size_design=np.float32(cfg.step_size_design),
+                step_size_failure=np.float32(cfg.step_size_failure),
+                best_index=np.int32(0),
+            )
         )
 
+    def place(self, state: EngineState) -> EngineState:
+        """Put a state (host or device arrays) on this engine's devices: chains split, scalars replicated."""
+        if self.mesh is None:
+            return EngineState(*jax.tree.map(jnp.asarray, tuple(state)))
+        return EngineState(
+            designs=sharding.put_population(state.designs, self.mesh),
+            failures=sharding.put_population(state.failures, self.mesh),
+            step_size_design=sharding.put_replicated(jnp.asarray(state.step_size_design, jnp.float32), self.mesh),
+            step_size_failure=sharding.put_replicated(jnp.asarray(state.step_size_failure, jnp.float32), self.mesh),
+            best_index=sharding.put_replicated(jnp.asarray(state.best_index, jnp.int32), self.mesh),
+        )
+
+    def _constrain(self, tree: PyTree) -> PyTree:
+        """Inside the compiled round: keep the chain axis split over the mesh."""
+        if self.mesh is None:
+            return tree
+        spec = sharding.chain_sharding(self.mesh)
+        return jax.tree.map(lambda leaf: jax.lax.with_sharding_constraint(leaf, spec), tree)
+
     def test_set(self, key: jax.Array) -> PyTree:
-        return sample_n(self.problem.failure_prior, self._keys(key)["test"], self.config.test_samples)
+        ys = sample_n(self.problem.failure_prior, self._keys(key)["test"], self.config.test_samples)
+        return sharding.put_replicated(ys, self.mesh)
 
     # -- log-densities -----------------------------------------------------------
     def _cost(self, x, y):
@@ -268,7 +292,8 @@ class Engine:
         """M steps of the round's kernel for every chain; returns positions and diagnostics."""
         cfg = self.config
         n = _leading(positions)
-        chain_keys = jax.random.split(key, n)
+        chain_keys = self._constrain(jax.random.split(key, n))
+        positions = self._constrain(positions)
         clip = cfg.grad_clip if cfg.grad_clip > 0 else None
 
         def branch(name):
@@ -291,8 +316,10 @@ class Engine:
 
         branches = [branch(name) for name in kernels]
         if len(branches) == 1:
-            return branches[0](positions)
-        return jax.lax.switch(kernel_index, branches, positions)
+            out = branches[0](positions)
+        else:
+            out = jax.lax.switch(kernel_index, branches, positions)
+        return (self._constrain(out[0]),) + tuple(out[1:])
 
     def _adapt(self, step_size, accept, kernels, kernel_index):
         cfg = self.config
@@ -388,7 +415,7 @@ class Engine:
         """Run round ``k`` (0-based); returns the new state and that round's history row."""
         t0 = time.perf_counter()
         state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys)
-        diag = {name: float(v) for name, v in jax.device_get(diag).items()}
+        diag = {name: float(v) for name, v in sharding.to_host(diag).items()}
         diag["round"] = float(k + 1)
         diag["wall_time"] = time.perf_counter() - t0
         return state, diag
@@ -408,8 +435,7 @@ class Engine:
         one an uninterrupted run gives.
         """
         initial = self.init(key)
-        if state is None:
-            state = initial
+        state = initial if state is None else self.place(state)
         test_ys = self.test_set(key)
         hist: dict[str, list[float]] = {name: list(history.get(name, [])) if history else [] for name in HISTORY_KEYS}
         for k in range(start_round, self.config.rounds):
@@ -418,16 +444,18 @@ class Engine:
                 hist[name].append(row[name])
             if callback is not None:
                 callback(k, state, hist)
-        best = int(state.best_index)
+        host = sharding.to_host(state)
+        init_host = sharding.to_host(initial)
+        best = int(host.best_index)
         return RunResult(
-            design=_tree_index(state.designs, best),
-            designs=state.designs,
-            failures=state.failures,
+            design=_tree_index(host.designs, best),
+            designs=host.designs,
+            failures=host.failures,
             history={name: np.asarray(v, dtype=np.float64) for name, v in hist.items()},
             config=self.config,
-            initial_designs=initial.designs,
-            initial_failures=initial.failures,
-            state=state,
+            initial_designs=init_host.designs,
+            initial_failures=init_host.failures,
+            state=host,
             rounds_done=self.config.rounds,
         )
 

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_robust import results as io
+from mjx_robust import sharding
 from mjx_robust.config import RunConfig
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState
 from mjx_robust.errors import ConfigError, RunDirError
@@ -81,10 +82,11 @@ class RunFolder:
 
 
 def _is_writer() -> bool:
-    return jax.process_index() == 0
+    return sharding.is_writer()
 
 
 def _state_arrays(state: EngineState) -> dict[str, np.ndarray]:
+    state = sharding.to_host(state)
     arrays = io.flatten_trees({"designs": state.designs, "failures": state.failures})
     arrays["step_size_design"] = np.asarray(state.step_size_design)
     arrays["step_size_failure"] = np.asarray(state.step_size_failure)
@@ -152,6 +154,8 @@ def run_scenario(
     elif resume and folder.path.exists() and any(folder.path.iterdir()):
         raise RunDirError(f"cannot resume {folder.path}: it has no run.json")
 
+    # every process has checked the folder before process 0 writes to it
+    sharding.barrier("mjx_robust:run-folder-checked")
     if _is_writer():
         folder.path.mkdir(parents=True, exist_ok=True)
         if not folder.request.exists():
@@ -172,8 +176,8 @@ def run_scenario(
     resumed_at = start_round
 
     def checkpoint(k: int, new_state: EngineState, hist: dict[str, list[float]]) -> None:
+        arrays = _state_arrays(new_state)  # a collective when processes share the state: all take part
         if _is_writer():
-            arrays = _state_arrays(new_state)
             arrays["next_round"] = np.asarray(k + 1)
             arrays["elapsed"] = np.asarray(elapsed + time.perf_counter() - t_start)
             for name in HISTORY_KEYS:
@@ -251,7 +255,7 @@ def run_scenario(
         "overrides": request["overrides"],
         "dims": dict(zip(("design", "failure"), problem.dims())),
         "failure_level": problem.failure_level,
-        "device": device_info(),
+        "device": {**device_info(), "devices_used": engine.device_count},
         "versions": versions(),
         "wall_time_s": time.perf_counter() - t_start + elapsed,
         "main_wall_time_s": main_wall,
@@ -303,7 +307,14 @@ def load_run(path: str | os.PathLike) -> tuple[dict[str, Any], Scenario, dict[st
     return summary, scenario, pops
 
 
-def stress_test_run(path: str | os.PathLike, *, samples: int | None = None, batch: int | None = None, seed: int | None = None) -> dict[str, Any]:
+def stress_test_run(
+    path: str | os.PathLike,
+    *,
+    samples: int | None = None,
+    batch: int | None = None,
+    seed: int | None = None,
+    devices: str | int = "all",
+) -> dict[str, Any]:
     """Stress-test the design of a finished run; writes and returns ``stress_test.json``."""
     summary, scenario, pops = load_run(path)
     cfg = scenario.config
@@ -316,7 +327,10 @@ def stress_test_run(path: str | os.PathLike, *, samples: int | None = None, batc
     seed = int(summary["seed"]) if seed is None else int(seed)
     key = jax.random.fold_in(jax.random.key(seed), STRESS_KEY_SALT)
     t0 = time.perf_counter()
-    report = stress_test(problem, design, key, n=n, batch=batch or cfg.stress_batch, predicted_failures=failures)
+    count = sharding.resolve_device_count(devices, ())  # batches are padded to a multiple of the count
+    mesh = sharding.make_mesh(count)
+    spec = sharding.chain_sharding(mesh) if mesh is not None else None
+    report = stress_test(problem, design, key, n=n, batch=batch or cfg.stress_batch, predicted_failures=failures, sharding=spec)
     report.update(
         {
             "scenario": summary["scenario"],
@@ -324,7 +338,7 @@ def stress_test_run(path: str | os.PathLike, *, samples: int | None = None, batc
             "run_seed": int(summary["seed"]),
             "stress_seed": seed,
             "wall_time_s": time.perf_counter() - t0,
-            "device": device_info(),
+            "device": {**device_info(), "devices_used": count},
         }
     )
     if _is_writer():

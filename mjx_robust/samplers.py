@@ -31,7 +31,6 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
-import blackjax
 import jax
 import jax.numpy as jnp
 
@@ -127,6 +126,8 @@ def mala(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: flo
 
     Uses blackjax's MALA kernel on the sanitised log-density.
     """
+    import blackjax  # imported here: importing blackjax starts JAX's backends (see sharding.initialize_distributed)
+
     target = sanitize(logdensity_fn, grad_clip)
     kernel = blackjax.mala.build_kernel()
 
@@ -148,6 +149,8 @@ def rmh(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: floa
     signature and ignored; the state's gradient slot holds zeros and no gradient is
     ever computed.
     """
+    import blackjax
+
     target = lambda position: _finite_or_neginf(logdensity_fn(position))  # noqa: E731
     kernel = blackjax.mcmc.random_walk.build_additive_step()
     sigma = jnp.sqrt(2.0 * jnp.asarray(step_size, jnp.float32))

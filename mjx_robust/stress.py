@@ -61,9 +61,13 @@ def stress_costs(problem: Problem, design: Any, key: jax.Array, n: int, batch: i
         count = sharding.mesh.size
         batch = int(math.ceil(batch / count) * count)
     fn = _batch_fn(problem, batch, sharding)
+    from mjx_robust import sharding as shard_lib
+
+    if sharding is not None:
+        design = shard_lib.put_replicated(design, sharding.mesh)
     out = []
     for start in range(0, n, batch):
-        out.append(np.asarray(fn(design, key, jnp.uint32(start))))
+        out.append(shard_lib.to_host(fn(design, key, jnp.uint32(start))))
     return np.concatenate(out)[:n].astype(np.float64)
 
 
