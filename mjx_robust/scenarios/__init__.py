@@ -20,9 +20,10 @@ from typing import Any
 from mjx_robust.errors import ScenarioError
 from mjx_robust.scenarios.base import Scenario, ScenarioSpec, split_overrides
 
-__all__ = ["Scenario", "ScenarioSpec", "load", "names", "spec", "specs"]
+__all__ = ["Scenario", "ScenarioSpec", "load", "names", "spec", "specs", "broken_modules"]
 
 _SKIP = {"base"}
+_BROKEN: dict[str, str] = {}
 
 
 @lru_cache(maxsize=1)
@@ -31,12 +32,22 @@ def _registry() -> dict[str, ScenarioSpec]:
     for info in pkgutil.iter_modules(__path__):
         if info.name in _SKIP or info.name.startswith("_"):
             continue
-        module = importlib.import_module(f"{__name__}.{info.name}")
+        try:
+            module = importlib.import_module(f"{__name__}.{info.name}")
+        except Exception as exc:  # one broken module must not hide the others
+            _BROKEN[info.name] = f"{type(exc).__name__}: {exc}"
+            continue
         for item in getattr(module, "SCENARIOS", ()):
             if item.name in found:
                 raise ScenarioError(f"scenario {item.name!r} is defined twice")
             found[item.name] = item
     return dict(sorted(found.items()))
+
+
+def broken_modules() -> dict[str, str]:
+    """Scenario modules that failed to import, with the error (the contract test requires none)."""
+    _registry()
+    return dict(_BROKEN)
 
 
 def specs() -> list[ScenarioSpec]:
@@ -51,7 +62,8 @@ def names() -> list[str]:
 def spec(name: str) -> ScenarioSpec:
     registry = _registry()
     if name not in registry:
-        raise ScenarioError(f"unknown scenario {name!r}; known scenarios: {', '.join(registry)}")
+        extra = f" (modules that failed to import: {', '.join(f'{m}: {e}' for m, e in _BROKEN.items())})" if _BROKEN else ""
+        raise ScenarioError(f"unknown scenario {name!r}; known scenarios: {', '.join(registry)}{extra}")
     return registry[name]
 
 
