@@ -8,9 +8,15 @@ __all__ = ["models_dir", "model_path"]
 
 
 def models_dir() -> Path:
-    """The folder of the shipped MJCF models (``models/`` in a checkout)."""
-    import mjx_robust.models as models
+    """The folder of the shipped MJCF models (``models/`` in a checkout).
 
+    Installed, the models are the package ``mjx_robust.models``; in a bare checkout
+    on ``PYTHONPATH`` (no install) they are the repository's ``models/`` folder.
+    """
+    try:
+        import mjx_robust.models as models
+    except ImportError:
+        return Path(__file__).resolve().parents[1] / "models"
     return Path(models.__file__).resolve().parent
 
 
