@@ -32,6 +32,7 @@ its goal also counts.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Mapping
 
 import jax
@@ -83,7 +84,7 @@ SMOKE = {
     "wind_hidden": 4,
     "rounds": 3,
     "substeps": 2,
-    "quench_rounds": 1,
+    "quench_rounds": 0,
     "n_designs": 2,
     "n_failures": 2,
     "test_samples": 8,
@@ -125,8 +126,25 @@ def make_problem(params: Mapping[str, Any]) -> Problem:
 
 
 # -- recording -----------------------------------------------------------------------
+@functools.lru_cache(maxsize=4)
+def _batched_rollout(env):
+    """One compiled rollout of a design against a batch of failures, shared by both stages."""
+    return jax.jit(jax.vmap(env.rollout, in_axes=(None, 0)))
+
+
 FRAMES = 60  # frames on the time timeline per stage
 WIND_GRID = 15  # arrows per side
+
+
+@functools.lru_cache(maxsize=4)
+def _adjacency_over_time(env):
+    """Compiled ``a_ij`` for a stack of frames (F, n, 2) and one failure's link parameters."""
+
+    def adjacency(frames, links):
+        strengths = env.strengths(links)
+        return jax.vmap(lambda p: soft_adjacency(p, strengths, env.radius, env.adjacency_sharpness))(frames)
+
+    return jax.jit(adjacency)
 
 
 def _draw_stage(stage: str, env: FormationEnv, design, failures) -> None:
@@ -135,7 +153,7 @@ def _draw_stage(stage: str, env: FormationEnv, design, failures) -> None:
     from mjx_robust.recording import cost_colors
 
     design = jnp.asarray(design)
-    rollout = jax.jit(jax.vmap(env.rollout, in_axes=(None, 0)))(design, failures)
+    rollout = _batched_rollout(env)(design, failures)
     costs = np.asarray(rollout.cost, dtype=np.float64)
     positions = np.asarray(rollout.positions)  # (n_fail, T, n, 2)
     colours = cost_colors(costs)
@@ -166,20 +184,19 @@ def _draw_stage(stage: str, env: FormationEnv, design, failures) -> None:
     worst_y = jax.tree.map(lambda leaf: leaf[worst], failures)
     gx, gy = np.meshgrid(np.linspace(-w, w, WIND_GRID), np.linspace(-h, h, WIND_GRID))
     grid = np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32)
-    force = np.asarray(wind_force(worst_y["wind"], jnp.asarray(grid), env.max_wind_force))
+    force = np.asarray(jax.jit(wind_force, static_argnums=2)(worst_y["wind"], jnp.asarray(grid), env.max_wind_force))
     scale = 0.8 * (2 * w / WIND_GRID) / max(env.max_wind_force, 1e-9)  # a 0.5 N arrow spans 0.8 grid cells
     rr.log(f"{stage}/wind", rr.Arrows2D(origins=grid, vectors=force * scale, colors=[[120, 120, 120]]), static=True)
 
     # drones and their communication graph over time (worst failure)
-    strengths = env.strengths(jnp.asarray(worst_y["links"]))
     steps = positions.shape[1]
     frames = np.unique(np.linspace(0, steps - 1, min(FRAMES, steps)).round().astype(int))
     i, j = np.triu_indices(env.n, k=1)
     lam = np.asarray(rollout.connectivity[worst])
-    for f in frames:
+    adj = np.asarray(_adjacency_over_time(env)(jnp.asarray(positions[worst, frames]), jnp.asarray(worst_y["links"])))
+    for f, a_f in zip(frames, adj):
         p = positions[worst, f]
-        adj = np.asarray(soft_adjacency(jnp.asarray(p), strengths, env.radius, env.adjacency_sharpness))
-        a = adj[i, j]
+        a = a_f[i, j]
         keep = a > 0.02
         rr.set_time("time", duration=float((f + 1) * env.dt))
         alpha = (np.clip(a[keep], 0.0, 1.0) * 255).astype(np.uint8)

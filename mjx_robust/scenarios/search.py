@@ -30,6 +30,7 @@ is never seen"). ``J = -n_hide r`` would be every hider touched by a seeker.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Mapping
 
 import jax
@@ -78,7 +79,7 @@ SMOKE = {
     "duration": 2.0,  # 20 steps
     "rounds": 3,
     "substeps": 2,
-    "quench_rounds": 1,
+    "quench_rounds": 0,
     "n_designs": 3,
     "n_failures": 3,
     "test_samples": 8,
@@ -120,6 +121,12 @@ def make_problem(params: Mapping[str, Any]) -> Problem:
 
 
 # -- recording -----------------------------------------------------------------------
+@functools.lru_cache(maxsize=4)
+def _batched_rollout(env):
+    """One compiled rollout of a design against a batch of failures, shared by both stages."""
+    return jax.jit(jax.vmap(env.rollout, in_axes=(None, 0)))
+
+
 FRAMES = 100  # frames on the time timeline per stage
 
 
@@ -136,7 +143,7 @@ def _draw_stage(stage: str, env: SearchEnv, design, failures) -> None:
     design = jnp.asarray(design)
     failures = jnp.asarray(failures)
     curve = bernstein_basis(env.n_control, np.linspace(0.0, 1.0, 101)).astype(np.float32)
-    rollout = jax.jit(jax.vmap(env.rollout, in_axes=(None, 0)))(design, failures)
+    rollout = _batched_rollout(env)(design, failures)
     costs = np.asarray(jnp.sum(rollout.margins, axis=-1), dtype=np.float64)
     seekers = np.asarray(rollout.seekers[0])  # (T, n_seek, 2); the same for every failure
     hiders = np.asarray(rollout.hiders)  # (n_fail, T, n_hide, 2)
