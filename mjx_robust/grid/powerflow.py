@@ -7,20 +7,26 @@ multipliers ``s`` in ``[0, 1]``: line ``l``'s whole pi model (series admittance,
 charging and tap) is scaled by ``s_l``, so ``s_l = 0`` removes it exactly, as
 ``BR_STATUS = 0`` does in MATPOWER.
 
-The Newton loop is a ``lax.while_loop`` with at most ``max_iter`` iterations that
-stops once ``max |mismatch| <= tol`` (p.u.). Its result is wrapped in a
-``jax.custom_vjp``: the reverse-mode derivative with respect to the set-points and
-line multipliers is ``dz/dp = -J_z^{-1} dF/dp`` at the solution (the implicit
-function theorem), one transposed linear solve, never a derivative of the loop.
-It is exact at a converged solution; at an unconverged one it is meaningless, which
-is why callers must check ``converged`` (the dispatch cost maps it to +inf).
+The Newton loop is a ``lax.while_loop`` of at most ``max_iter`` iterations (10, as
+MATPOWER) from the case's own voltages. It stops once ``max |mismatch| <= tol``
+(p.u.; float64: MATPOWER's 1e-8); in float32 it goes on below ``tol`` until a step
+no longer cuts the mismatch tenfold (the rounding floor, ~1e-5 p.u.) or it reaches
+1e-6. ``converged`` means the final mismatch is ``<= tol`` and everything is finite.
 
-Precision: the solve runs in JAX's default float type: float32 unless
-``jax_enable_x64`` is on. Measured on case14/case57 (``benchmarks/grid.md``):
-float64 reaches MATPOWER's ``1e-8`` p.u. mismatch and agrees with PYPOWER to
-``1e-10``; float32 stalls at a mismatch of about ``1e-5`` p.u. and agrees to
-``~1e-6`` p.u. in |V| and ``~1e-5`` rad in angles. The default tolerance therefore
-depends on the dtype (:func:`default_tol`).
+The solve is a ``jax.custom_vjp`` whose backward pass is the implicit function
+theorem at the solution, written out analytically (:class:`PowerFlowSolver`): one
+transposed linear solve with the Jacobian, no derivative of the loop. It is exact at
+a converged solution and meaningless at an unconverged one, which is why callers
+must check ``converged`` (the dispatch cost maps it to +inf).
+
+Precision: the solve runs in JAX's default float, float32 unless ``jax_enable_x64``
+is on; it does not switch precision by itself (``jax.enable_x64`` cannot be
+entered inside a traced function). Measured against PYPOWER's ``runpf`` on case14
+and case57, nominal plus every connected single and 60 double outages
+(``benchmarks/grid_powerflow.py``): float64 agrees to 3e-14 (|V|, angle, slack and
+generator injections); float32 to 1e-5 p.u. in |V|, 8e-6 rad, 2e-5 p.u. in the
+injections. The 1e-6 validation therefore runs in float64; the MCMC scenarios run
+in float32, where the cost is accurate to ~1e-3 (L = 100 times the error).
 """
 
 from __future__ import annotations

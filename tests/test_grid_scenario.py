@@ -1,0 +1,117 @@
+"""grid-14 / grid-57: sizes, priors, the cost's parts, the recorder and the PYPOWER validation hook."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from mjx_robust.errors import ConfigError
+from mjx_robust.grid import DispatchProblem, load_case
+from mjx_robust.grid.case import GEN
+from mjx_robust.grid.reference import runpf_quiet
+from mjx_robust.recording import entity_paths
+from mjx_robust.runner import run_scenario, validate_run
+from mjx_robust.scenarios import load, spec
+from mjx_robust.scenarios.grid import case_data, dispatch_problem
+
+
+@pytest.mark.parametrize("name,dims,sizes", [
+    ("grid-14", (32, 20), {"gen_p": 5, "gen_v": 5, "load_p": 11, "load_q": 11}),
+    ("grid-57", (98, 80), {"gen_p": 7, "gen_v": 7, "load_p": 42, "load_q": 42}),
+])
+def test_dimensions_match_the_paper(name, dims, sizes):
+    scenario = load(name)
+    assert scenario.problem.dims() == dims
+    assert dispatch_problem(scenario.params).design_sizes() == sizes
+    cfg = scenario.config
+    assert (cfg.rounds, cfg.substeps, cfg.n_designs, cfg.n_failures, cfg.quench_rounds) == (100, 10, 10, 10, 10)
+    assert (cfg.step_size_design, cfg.step_size_failure) == (1e-6, 1e-2)
+
+
+def test_priors_bounds_and_line_failure_probability():
+    scenario = load("grid-14")
+    d = dispatch_problem(scenario.params)
+    net = d.network
+    lo, hi = d.bounds["load_p"]
+    np.testing.assert_allclose(lo, 0.7 * net.pd[d.load_p_index])  # loads dispatchable down to 70 %
+    np.testing.assert_allclose(hi, net.pd[d.load_p_index])
+    np.testing.assert_allclose(d.bounds["gen_v"][0], net.vmin[net.vc])
+    np.testing.assert_allclose(d.bounds["gen_p"][1], net.pmax)
+    # P(y < 0) per line: 0.05 by default, 0.01 as the reference; 40,000 draws, 5 sigma tolerance
+    for p_fail in (0.05, 0.01):
+        prior = load("grid-14", line_failure_prob=p_fail).problem.failure_prior
+        ys = np.asarray(jax.vmap(prior.sample)(jax.random.split(jax.random.key(0), 2000)))
+        frac = float(np.mean(ys < 0))
+        assert abs(frac - p_fail) <= 5 * np.sqrt(p_fail * (1 - p_fail) / ys.size)
+        np.testing.assert_allclose(np.asarray(prior.loc), norm.ppf(1 - p_fail), rtol=1e-5)
+
+
+def test_generation_cost_matches_matpower_totcost_at_the_case_dispatch():
+    from pypower.totcost import totcost
+
+    case = case_data("case14")
+    res, ok = runpf_quiet(case)
+    assert ok
+    with jax.enable_x64(True):
+        d = DispatchProblem(load_case(case, "case14"))
+        net = d.network
+        x = {"gen_p": net.pg0, "gen_v": net.vm_set0, "load_p": net.pd[d.load_p_index], "load_q": net.qd[d.load_q_index]}
+        out = jax.jit(lambda x: d.evaluate(x, None, jnp.ones(net.n_line)))(x)  # the case's own (unclipped) dispatch
+        expected = float(np.sum(totcost(case["gencost"], res["gen"][:, GEN.PG]))) / 1e4
+        assert abs(float(out["generation_cost"]) - expected) < 1e-9
+        # J = c_g + L * (sum of the hinge violations), exactly
+        parts = {k: float(v) for k, v in out["violations"].items()}
+        assert float(out["cost"]) == pytest.approx(float(out["generation_cost"]) + 100 * sum(parts.values()), rel=1e-12)
+
+
+def test_hinge_penalties_and_slack_models():
+    with jax.enable_x64(True):
+        d = DispatchProblem(load_case(case_data("case14"), "case14"))
+        x = {k: jnp.asarray(v, jnp.float64) for k, v in d.nominal_design().items()}
+        ones = jnp.ones(d.network.n_line)
+        evaluate = jax.jit(lambda x: d.evaluate(x, None, ones))
+        base = evaluate(x)
+        over = dict(x, load_p=x["load_p"].at[0].add(0.05))  # 5 MW above the load's nominal demand
+        out = evaluate(over)
+        assert float(out["violations"]["load_p"]) == pytest.approx(0.05, abs=1e-7)  # nominal_design is float32
+        # generator model: the slack generator's set-point does nothing; grid model: it is what it costs
+        g_gen = jax.jit(jax.grad(d.cost))(x, jnp.full(d.network.n_line, 30.0))
+        assert float(g_gen["gen_p"][d.network.slack_gen]) == 0.0
+        grid = DispatchProblem(d.network, slack_model="grid")
+        g_grid = jax.jit(jax.grad(grid.cost))(x, jnp.full(d.network.n_line, 30.0))
+        assert float(g_grid["gen_p"][d.network.slack_gen]) > 0.0
+        assert float(base["gen_p"][0]) == pytest.approx(float(base["flow"].slack_p) + d.network.pd[d.network.slack], abs=1e-12)
+    with pytest.raises(ConfigError, match="slack_model"):
+        load("grid-14", slack_model="bus")
+    with pytest.raises(ConfigError, match="unknown MATPOWER case"):
+        load("grid-14", case="case15")
+
+
+def test_failure_level_and_nonconvergence_cost():
+    scenario = load("grid-14")
+    d = dispatch_problem(scenario.params)
+    assert scenario.problem.failure_level == pytest.approx(d.max_generation_cost() + 100 * 0.01)
+    assert 3.0 < d.max_generation_cost() < 3.3  # case14: sum of each unit's cost at PMAX / 1e4
+    assert np.isinf(d.nonconverged_cost)
+
+
+def test_smoke_run_records_before_and_after_and_validates_against_pypower(tmp_path):
+    out = tmp_path / "run"
+    summary = run_scenario("grid-14", out, method="mala", seed=0, overrides=spec("grid-14").smoke)
+    assert summary["dims"] == {"design": 32, "failure": 20}
+    paths = set(entity_paths(out / "failures.rrd"))
+    n_failures = spec("grid-14").smoke["n_failures"]
+    for stage in ("before", "after"):
+        for part in ("lines", "buses", "summary"):
+            assert f"/{stage}/design/{part}" in paths
+            for i in range(n_failures):
+                assert f"/{stage}/failure_{i}/{part}" in paths
+    report = validate_run(out, backend="pypower", samples=3)
+    for stage in ("before", "after"):
+        assert report[stage]["nonfinite_ours"] == report[stage]["nonfinite_pypower"]
+        assert report[stage]["max_abs_cost_difference"] < 0.01  # float32 solve vs PYPOWER's float64
+    with pytest.raises(ConfigError, match="PYPOWER"):
+        validate_run(out, backend="mjx", samples=1)
