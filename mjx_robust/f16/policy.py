@@ -1,0 +1,140 @@
+"""The design: a neural residual on top of the GCAS, active below a learned altitude threshold.
+
+A design is a dict PyTree of *normalised* parameters, every one in ``[-1, 1]``
+under the prior (a smooth uniform box, :class:`mjx_robust.priors.SmoothUniform`):
+
+* ``w1, b1, w2, b2, w3, b3``: an MLP ``features (15) -> 32 -> 32 -> 4`` with tanh
+  hidden units. Layer weights and biases are the normalised values divided by
+  ``sqrt(fan_in)``, so the prior is the usual ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``
+  initialisation while every coordinate has the same scale for the samplers'
+  step size (``tau = 1e-2`` moves a coordinate by ~0.14 of a box of width 2).
+* ``threshold``: the altitude below which the residual acts, mapped linearly
+  from ``[-1, 1]`` to ``[threshold_low_ft, threshold_high_ft]``.
+
+The residual's output is ``tanh`` of the last layer times per-channel scales, added
+to the GCAS reference ``(Nz, ps, Ny+r, throttle)``, and multiplied by a smooth
+gate ``sigmoid((threshold - h) / switch_width_ft)``. The gate is smooth on
+purpose: the cost then has a gradient with respect to the threshold (a hard
+switch would make it zero almost everywhere).
+
+The features are the aircraft state as the controller sees it: speed and
+altitude offsets, alpha, beta, sin and cos of roll and pitch (sin and cos of
+each angle, not the cos(sin(.)) of the reference implementation), body rates,
+engine power and the GCAS mode (one-hot).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_robust import priors
+from mjx_robust.errors import ConfigError
+from mjx_robust.f16.control import IDX
+
+__all__ = ["PolicyConfig", "N_FEATURES", "design_prior", "features", "residual_reference", "gate", "threshold_ft", "zero_residual_design"]
+
+N_FEATURES = 15
+N_OUTPUTS = 4
+
+
+class PolicyConfig(NamedTuple):
+    hidden: int = 32
+    threshold_low_ft: float = 0.0
+    threshold_high_ft: float = 2000.0
+    switch_width_ft: float = 50.0  # width of the sigmoid gate
+    scale_nz: float = 3.0  # g
+    scale_ps: float = 1.0  # rad/s
+    scale_ny_r: float = 0.5
+    scale_throttle: float = 0.5
+
+    def check(self) -> None:
+        if self.hidden < 1:
+            raise ConfigError(f"f16: hidden must be >= 1; got {self.hidden}")
+        if not self.threshold_high_ft > self.threshold_low_ft:
+            raise ConfigError(
+                f"f16: need threshold_high_ft > threshold_low_ft; got {self.threshold_low_ft} .. {self.threshold_high_ft}"
+            )
+        if not self.switch_width_ft > 0:
+            raise ConfigError(f"f16: switch_width_ft must be > 0; got {self.switch_width_ft}")
+        for name in ("scale_nz", "scale_ps", "scale_ny_r", "scale_throttle"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"f16: {name} must be >= 0; got {getattr(self, name)}")
+
+    def shapes(self) -> dict[str, tuple[int, ...]]:
+        h = self.hidden
+        return {
+            "w1": (N_FEATURES, h),
+            "b1": (h,),
+            "w2": (h, h),
+            "b2": (h,),
+            "w3": (h, N_OUTPUTS),
+            "b3": (N_OUTPUTS,),
+            "threshold": (),
+        }
+
+
+def design_prior(cfg: PolicyConfig) -> priors.Joint:
+    """Smooth uniform on ``[-1, 1]`` for every normalised design parameter."""
+    cfg.check()
+    return priors.Joint({name: priors.SmoothUniform(-1.0, 1.0, shape=shape) for name, shape in cfg.shapes().items()})
+
+
+def threshold_ft(design: Mapping[str, Any], cfg: PolicyConfig):
+    lo, hi = cfg.threshold_low_ft, cfg.threshold_high_ft
+    return lo + (design["threshold"] + 1.0) * 0.5 * (hi - lo)
+
+
+def gate(design: Mapping[str, Any], h, cfg: PolicyConfig):
+    """How much of the residual acts at altitude ``h``: sigmoid((threshold - h) / width)."""
+    return jax.nn.sigmoid((threshold_ft(design, cfg) - h) / cfg.switch_width_ft)
+
+
+def features(x, mode):
+    """The 15 inputs of the residual network."""
+    phi, theta = x[IDX["phi"]], x[IDX["theta"]]
+    one_hot = jax.nn.one_hot(mode, 3, dtype=x.dtype)
+    return jnp.concatenate(
+        [
+            jnp.stack(
+                [
+                    (x[IDX["vt"]] - 502.0) / 100.0,
+                    x[IDX["alpha"]],
+                    x[IDX["beta"]],
+                    jnp.sin(phi),
+                    jnp.cos(phi),
+                    jnp.sin(theta),
+                    jnp.cos(theta),
+                    x[IDX["p"]],
+                    x[IDX["q"]],
+                    x[IDX["r"]],
+                    (x[IDX["h"]] - 1000.0) / 1000.0,
+                    (x[IDX["pow"]] - 50.0) / 50.0,
+                ]
+            ),
+            one_hot,
+        ]
+    )
+
+
+def _layer(z, w, b):
+    scale = 1.0 / math.sqrt(w.shape[0])
+    return z @ (w * scale) + b * scale
+
+
+def residual_reference(design: Mapping[str, Any], x, mode, cfg: PolicyConfig):
+    """The gated residual added to the GCAS reference ``(Nz, ps, Ny+r, throttle)``."""
+    z = features(x, mode)
+    z = jnp.tanh(_layer(z, design["w1"], design["b1"]))
+    z = jnp.tanh(_layer(z, design["w2"], design["b2"]))
+    out = jnp.tanh(_layer(z, design["w3"], design["b3"]))
+    scales = jnp.asarray([cfg.scale_nz, cfg.scale_ps, cfg.scale_ny_r, cfg.scale_throttle], dtype=out.dtype)
+    return gate(design, x[IDX["h"]], cfg) * out * scales
+
+
+def zero_residual_design(cfg: PolicyConfig) -> dict[str, jax.Array]:
+    """A design whose residual is exactly zero (the reference GCAS alone): all-zero output layer."""
+    return {name: jnp.zeros(shape, jnp.float32) for name, shape in cfg.shapes().items()}

@@ -1,0 +1,276 @@
+"""F-16 GCAS scenario: the dynamics against an independent implementation, the GCAS, the
+early stop, the cost's crash guarantee, gradients against finite differences, the recorder.
+
+Compiled functions are shared across tests (module-level caches) so that the whole file
+stays within a few compilations.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_robust import scenarios
+from mjx_robust.errors import ConfigError
+from mjx_robust.f16 import control, policy, sim
+from mjx_robust.f16.control import IDX
+
+REFERENCE = Path(__file__).with_name("test_f16_reference.json")
+
+GCAS_ONLY_15S = sim.SimConfig()  # the paper's 15 s at dt = 0.01, RK4
+POLICY = policy.PolicyConfig()
+
+
+@functools.lru_cache(maxsize=None)
+def _fly_many(cfg: sim.SimConfig):
+    """Jitted: GCAS-only flights from a batch of initial states."""
+    return jax.jit(jax.vmap(lambda x0: sim.simulate(None, x0, cfg)))
+
+
+@functools.lru_cache(maxsize=None)
+def _cost_many(cfg: sim.SimConfig):
+    return jax.jit(jax.vmap(lambda states: sim.cost_from_flight(states, cfg)))
+
+
+def _x0(h, phi, theta, p, q, dtype=jnp.float32):
+    return sim.initial_state(jnp.asarray([h, phi, theta, p, q], dtype))
+
+
+# --- dynamics ------------------------------------------------------------------------------
+def test_closed_loop_matches_jax_f16_reference_values():
+    """Our 16-state closed loop against derivatives computed by the jax-f16 package
+    (scripts/f16_reference_values.py): the trim point and 40 states across the envelope
+    (afterburner, saturated surfaces, extrapolated tables). Tolerance: 1e-9 relative (float64)."""
+    data = json.loads(REFERENCE.read_text())
+    with jax.enable_x64(True):
+        states = jnp.asarray(data["states"], jnp.float64)
+        refs = jnp.asarray(data["u_ref"], jnp.float64)
+        out = jax.jit(jax.vmap(control.closed_loop_derivatives))(states, refs)
+        xdot = np.asarray(out.xdot)
+        expected = np.asarray(data["xdot"])
+        scale = np.maximum(np.abs(expected), 1e-6)
+        assert np.max(np.abs(xdot - expected) / scale) < 1e-9
+        np.testing.assert_allclose(np.asarray(out.nz), data["nz"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(out.ps), data["ps"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(out.ny_r), data["ny_r"], rtol=1e-9, atol=1e-12)
+
+
+def test_closed_loop_matches_jax_f16_live():
+    """Live comparison with jax-f16 (an optional, independent implementation), on fresh
+    random perturbations of the trim state. Tolerance: 1e-9 relative (float64)."""
+    pytest.importorskip("jax_f16")
+    if not hasattr(jnp, "fix"):
+        jnp.fix = jnp.trunc  # jax-f16 0.0.2 calls jnp.fix, removed in JAX 0.10 (same function)
+    from jax_f16.highlevel.controlled_f16 import controlled_f16
+
+    rng = np.random.default_rng(7)
+    n = 16
+    x = np.tile(control.TRIM_STATE, (n, 1))
+    x[:, 0] += rng.normal(0, 80, n)
+    x[:, 1] = rng.uniform(-0.17, 0.78, n)
+    x[:, 2] = rng.uniform(-0.5, 0.5, n)
+    x[:, 3:9] += rng.normal(0, 0.5, (n, 6))
+    x[:, 11] = rng.uniform(0, 20_000, n)
+    x[:, 12] = rng.uniform(0, 100, n)
+    x[:, 13:] = rng.normal(0, 0.3, (n, 3))
+    u = np.column_stack([rng.normal(0, 3, n), rng.normal(0, 1, n), rng.normal(0, 0.3, n), rng.uniform(0, 1, n)])
+    with jax.enable_x64(True):
+        ref = np.asarray(jax.jit(jax.vmap(lambda a, b: controlled_f16(a, b).xd))(jnp.asarray(x), jnp.asarray(u)))
+        ours = np.asarray(jax.jit(jax.vmap(lambda a, b: control.closed_loop_derivatives(a, b).xdot))(jnp.asarray(x), jnp.asarray(u)))
+    assert np.max(np.abs(ours - ref) / np.maximum(np.abs(ref), 1e-6)) < 1e-9
+
+
+def test_trim_state_is_an_equilibrium():
+    """At the published trim point every derivative but d(pn)/dt = vt vanishes (|.| < 1e-6)."""
+    with jax.enable_x64(True):
+        xdot = np.asarray(control.closed_loop_derivatives(jnp.asarray(control.TRIM_STATE), jnp.asarray(control.TRIM_REFERENCE)).xdot)
+    pn = IDX["pn"]
+    assert abs(xdot[pn] - control.TRIM_STATE[IDX["vt"]]) < 1e-6
+    assert np.max(np.abs(np.delete(xdot, pn))) < 1e-6
+
+
+# --- GCAS and the simulator -----------------------------------------------------------------------
+def test_gcas_rolls_wings_level_then_pulls_up():
+    """Banked 60 deg and diving below the flight deck: standby -> roll -> pull, in that order;
+    the wings are level (< 5 deg) when the pull starts, and the aircraft recovers."""
+    x0 = jnp.stack([_x0(900.0, np.deg2rad(60.0), np.deg2rad(-20.0), 0.0, 0.0)])
+    flight = jax.tree.map(lambda a: np.asarray(a[0]), _fly_many(GCAS_ONLY_15S)(x0))
+    modes = flight.mode
+    assert modes[0] == control.GCAS_ROLL  # nose low and below 1000 ft at t = 0
+    first_pull = int(np.argmax(modes == control.GCAS_PULL))
+    assert first_pull > 0 and np.all(modes[:first_pull] == control.GCAS_ROLL)
+    assert abs(flight.states[first_pull - 1, IDX["phi"]]) < np.deg2rad(5.0)
+    assert not flight.crashed[-1] and not flight.done[-1]
+    h = flight.states[:, IDX["h"]]
+    assert h.min() > 0 and h[-1] > h.min()  # bottomed out and climbed
+    path_angle = flight.states[:, IDX["theta"]] - flight.states[:, IDX["alpha"]]
+    assert path_angle.max() > 0
+
+
+def test_crash_freezes_the_state_and_costs_at_least_15():
+    """Inverted and diving at 300 ft: the flight reaches the ground, the state freezes from
+    then on, and J >= 20 (> the failure level 15), as the module docstring argues."""
+    x0 = jnp.stack([_x0(300.0, np.pi, -np.pi / 3, 0.0, 0.0), _x0(1500.0, 0.0, 0.0, 0.0, 0.0)])
+    flights = _fly_many(GCAS_ONLY_15S)(x0)
+    costs = np.asarray(_cost_many(GCAS_ONLY_15S)(flights.states))
+    crashed = np.asarray(flights.crashed[:, -1])
+    assert crashed.tolist() == [True, False]
+    states = np.asarray(flights.states[0])
+    k = int(np.argmax(np.asarray(flights.crashed[0])))
+    assert states[k, IDX["h"]] <= 0.0 < states[k - 1, IDX["h"]]
+    assert np.all(states[k:] == states[k])  # frozen
+    assert costs[0] >= 20.0
+    assert costs[1] < 1.0  # level flight at 1500 ft
+
+
+def test_crash_implies_failure_on_prior_samples():
+    """On 400 prior initial conditions (GCAS alone): every crash has J >= 20, and every
+    J >= 15 has come within 60 ft of the ground (the failure level means 'crashed or nearly')."""
+    problem = scenarios.load("f16-gcas").problem
+    ys = jax.vmap(problem.failure_prior.sample)(jax.random.split(jax.random.key(3), 400))
+    x0 = jax.vmap(sim.initial_state)(ys)
+    flights = _fly_many(GCAS_ONLY_15S)(x0)
+    costs = np.asarray(_cost_many(GCAS_ONLY_15S)(flights.states))
+    crashed = np.asarray(flights.crashed[:, -1])
+    min_h = np.asarray(flights.states[:, :, IDX["h"]].min(axis=1))
+    assert np.all(np.isfinite(costs))
+    assert 0.05 < crashed.mean() < 0.8  # the reference GCAS alone is not safe (paper)
+    assert np.all(costs[crashed] >= 20.0)
+    assert np.all(min_h[costs >= 15.0] < 60.0)
+
+
+@functools.lru_cache(maxsize=None)
+def _grad_fn(horizon_s: float):
+    cfg = sim.SimConfig(horizon_s=horizon_s)
+
+    def cost(design, x0):
+        return sim.cost_from_flight(sim.simulate(design, x0, cfg, POLICY).states, cfg)
+
+    return jax.jit(cost), jax.jit(jax.value_and_grad(cost, argnums=(0, 1)))
+
+
+def test_envelope_exit_stops_with_finite_gradients():
+    """Starting at alpha = 50 deg (outside the model's envelope): the flight stops at the first
+    step, the state stays frozen, and the cost's gradients are finite (no NaN leaks from the
+    discarded branch)."""
+    design = policy.design_prior(POLICY).sample(jax.random.key(0))
+    x0 = _x0(1500.0, 0.1, -0.2, 0.0, 0.0).at[IDX["alpha"]].set(np.deg2rad(50.0))
+    flight = sim.simulate(design, x0, sim.SimConfig(horizon_s=0.5), POLICY)
+    assert bool(flight.done[0]) and not bool(flight.crashed[-1])
+    assert np.all(np.asarray(flight.states) == np.asarray(flight.states[0]))
+    _, grad = _grad_fn(0.5)
+    value, (g_design, g_x0) = grad(design, x0)
+    assert np.isfinite(float(value))
+    assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in jax.tree.leaves((g_design, g_x0)))
+
+
+def test_gradients_match_finite_differences():
+    """Directional derivatives of J (1 s flight, float64) along random directions of the design
+    (all 1701 parameters, threshold included) and of the initial condition, against central
+    differences with step 1e-6. Tolerance: 1e-5 relative. The flight starts wings-level below
+    the flight deck, so the GCAS switches to roll then pull in its first two steps whatever
+    the perturbation, and the 250 ft start keeps the ELU altitude term active."""
+    with jax.enable_x64(True):
+        key = jax.random.key(1)
+        design = policy.design_prior(POLICY).sample(key)
+        design = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), design)
+        design["threshold"] = jnp.asarray(-0.75, jnp.float64)  # 250 ft: the gate is half open
+        y = jnp.asarray([250.0, 0.0, -0.3, 0.0, 0.05], jnp.float64)
+        x0 = sim.initial_state(y)
+        value_fn, grad_fn = _grad_fn(1.0)
+        _, (g_design, g_x0) = grad_fn(design, x0)
+        g_thr = float(g_design["threshold"])
+        assert abs(g_thr) > 1e-4  # the smooth gate gives the threshold a gradient
+
+        eps = 1e-6
+        rng = np.random.default_rng(0)
+        for trial in range(2):
+            v = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=a.shape)), design)
+            plus = jax.tree.map(lambda a, b: a + eps * b, design, v)
+            minus = jax.tree.map(lambda a, b: a - eps * b, design, v)
+            fd = (float(value_fn(plus, x0)) - float(value_fn(minus, x0))) / (2 * eps)
+            ad = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(g_design), jax.tree.leaves(v)))
+            assert abs(fd - ad) <= 1e-5 * max(abs(ad), 1e-3), (trial, fd, ad)
+        # the initial condition: directions in (h, phi, theta, p, q)
+        for direction in (np.array([1.0, 0, 0, 0, 0]), np.array([0.0, 0.01, 1.0, 0.01, 1.0])):
+            dy = jnp.asarray(direction * np.array([100.0, 1.0, 1.0, 1.0, 1.0]))
+            fd = (float(value_fn(design, sim.initial_state(y + eps * dy))) - float(value_fn(design, sim.initial_state(y - eps * dy)))) / (2 * eps)
+            ad = float(np.dot(np.asarray(g_x0)[[IDX[n] for n in sim.EXOGENOUS]], np.asarray(dy)))
+            assert abs(fd - ad) <= 1e-5 * max(abs(ad), 1e-3), (direction, fd, ad)
+
+
+# --- the scenario ---------------------------------------------------------------------------
+def test_scenario_problem_and_priors():
+    sc = scenarios.load("f16-gcas")
+    problem = sc.problem
+    assert problem.dims() == (1701, 5)
+    assert problem.failure_level == 15.0
+    cfg = sc.config
+    assert (cfg.rounds, cfg.substeps, cfg.n_designs, cfg.n_failures, cfg.quench_rounds) == (100, 5, 10, 10, 0)
+    assert (cfg.step_size_design, cfg.step_size_failure, cfg.tempering) == (1e-2, 1e-4, 10.0)
+    # y ~ N(loc, scale) with independent coordinates (each its own random draw)
+    ys = np.asarray(jax.vmap(problem.failure_prior.sample)(jax.random.split(jax.random.key(0), 4000)))
+    loc = np.array([1500.0, 0.0, -np.pi / 5, 0.0, 0.0])
+    scale = np.array([200.0] + [np.pi / 8] * 4)
+    z = (ys - loc) / scale
+    assert np.all(np.abs(z.mean(0)) < 4 / np.sqrt(4000))  # 4 standard errors
+    assert np.all(np.abs(z.std(0) - 1) < 0.05)
+    corr = np.corrcoef(z.T) - np.eye(5)
+    assert np.max(np.abs(corr)) < 4 / np.sqrt(4000)
+    # the design prior: every normalised parameter in [-1, 1]
+    design = problem.design_prior.sample(jax.random.key(1))
+    assert set(design) == {"w1", "b1", "w2", "b2", "w3", "b3", "threshold"}
+    assert all(float(jnp.max(jnp.abs(v))) <= 1.0 for v in design.values())
+
+
+def test_zero_residual_design_is_the_reference_gcas():
+    """A design with a zero output layer flies exactly like the GCAS alone."""
+    cfg = sim.SimConfig(horizon_s=0.5)
+    x0 = _x0(700.0, 0.4, -0.5, 0.2, 0.1)
+    a = sim.simulate(None, x0, cfg).states
+    b = sim.simulate(policy.zero_residual_design(POLICY), x0, cfg, POLICY).states
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ({"integrator": "midpoint"}, "integrator"),
+        ({"threshold_low_ft": 500.0, "threshold_high_ft": 100.0}, "threshold_high_ft"),
+        ({"dt": 0.0}, "dt"),
+        ({"softmin_temperature_ft": -1.0}, "softmin_temperature_ft"),
+    ],
+)
+def test_bad_parameters_raise(override, message):
+    with pytest.raises(ConfigError, match=message):
+        scenarios.load("f16-gcas", **override)
+
+
+def test_recorder_draws_flights_before_and_after(tmp_path):
+    from mjx_robust.recording import entity_paths, recording
+    from mjx_robust.scenarios.base import Artifacts
+
+    sc = scenarios.load("f16-gcas", horizon_s=2.0)
+    prior = sc.problem.design_prior
+    ys = jnp.asarray([[600.0, 1.0, -0.8, 0.0, 0.0], [1500.0, 0.0, -0.2, 0.0, 0.0]], jnp.float32)
+    artifacts = Artifacts(
+        initial_design=prior.sample(jax.random.key(0)),
+        initial_failures=ys,
+        design=prior.sample(jax.random.key(1)),
+        failures=ys[::-1],
+        history={"round": np.arange(1, 3), "test_cost_mean": np.array([5.0, 3.0])},
+    )
+    path = tmp_path / "f16.rrd"
+    with recording(path):
+        sc.record(artifacts)
+    paths = set(entity_paths(path))
+    for phase in ("before", "after"):
+        for leaf in ("flights", "ground", "start", "end", "altitude/0", "altitude/1", "summary"):
+            assert f"/{phase}/{leaf}" in paths, (phase, leaf, sorted(paths))
+    assert "/curves/test_cost_mean" in paths
