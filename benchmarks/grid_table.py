@@ -7,9 +7,11 @@ Reads ``runs/SCENARIO/METHOD-sSEED/{summary,stress_test,populations}`` (from
 ``scripts/run_matrix.py``) and prints, per method (mean over seeds [min, max]):
 worst case predicted (max cost over the final predicted failures), worst case
 observed (max over the stress samples), P(observed worse than predicted), the
-design's generation cost on the intact network (``cost_unit`` $/h; 1e4 $/h by
-default) and its total constraint violation there (p.u.), the stress-test failure
-rate, and the final test cost.
+design's generation cost at the prior's mode of the line states (``y = mu``: every
+line at ``sigmoid(mu)`` of its admittance; ``cost_unit`` $/h, 1e4 $/h by default) and
+its total constraint violation there (p.u.), the stress-test failure rate, and the
+final test cost. ``--finite-max`` recomputes the stress costs to report the worst
+finite cost next to the number of samples without a power-flow solution.
 """
 
 from __future__ import annotations
@@ -31,13 +33,15 @@ def main(argv=None):
     ap.add_argument("--runs", default=str(ROOT / "runs"))
     ap.add_argument("--methods", default="mala,rmh,gd,dr")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--finite-max", action="store_true", help="recompute the stress costs for the worst finite observed cost")
     args = ap.parse_args(argv)
 
     import jax
     import jax.numpy as jnp
 
     from mjx_robust import results as io
-    from mjx_robust.runner import load_run
+    from mjx_robust.runner import STRESS_KEY_SALT, load_run
+    from mjx_robust.stress import stress_costs
     from mjx_robust.scenarios.grid import dispatch_problem
 
     rows = []
@@ -49,16 +53,26 @@ def main(argv=None):
             stress = io.read_json(folder / "stress_test.json")
             d = dispatch_problem(scenario.params)
             design = io.unflatten_tree(pops, "design", scenario.problem.design_shape())
-            intact = jax.jit(lambda x: d.evaluate(x, None, jnp.ones(d.network.n_line)))(jax.tree.map(jnp.asarray, design))
+            # at the prior's mode y = mu (every line at sigmoid(mu) = 84 % admittance for p = 0.05): the typical network
+            mode = scenario.problem.failure_prior.loc
+            typical = jax.jit(d.evaluate)(jax.tree.map(jnp.asarray, design), mode)
+            worst = stress["observed"]["max"]
+            worst = float("inf") if worst is None else float(worst)  # JSON null = a non-finite cost (no power-flow solution)
+            finite_worst = worst
+            if args.finite_max:
+                key = jax.random.fold_in(jax.random.key(int(stress["stress_seed"])), STRESS_KEY_SALT)
+                costs = stress_costs(scenario.problem, design, key, int(stress["samples"]))
+                finite_worst = float(np.max(costs[np.isfinite(costs)]))
             rows.append(
                 {
                     "method": method,
                     "seed": summary["seed"],
                     "predicted_worst": stress["predicted"]["max"],
-                    "observed_worst": stress["observed"]["max"],
+                    "observed_worst": worst,
+                    "observed_worst_finite": finite_worst,
                     "p_observed_worse": stress["p_worse_than_predicted"],
-                    "generation_cost": float(intact["generation_cost"]),
-                    "intact_violation_pu": float(intact["violation"]),
+                    "generation_cost": float(typical["generation_cost"]),
+                    "mode_violation_pu": float(typical["violation"]),
                     "failure_rate": stress["failure_rate"],
                     "nonfinite": stress["nonfinite"],
                     "observed_mean": stress["observed"]["mean"],
@@ -71,7 +85,7 @@ def main(argv=None):
     if not rows:
         print(f"no finished, stress-tested runs under {args.runs}/{args.scenario}", file=sys.stderr)
         return 1
-    keys = ["predicted_worst", "observed_worst", "p_observed_worse", "generation_cost", "intact_violation_pu", "failure_rate", "test_cost_final", "wall_time_s"]
+    keys = ["predicted_worst", "observed_worst_finite", "nonfinite", "p_observed_worse", "generation_cost", "mode_violation_pu", "failure_rate", "test_cost_final", "wall_time_s"]
     lines = [
         f"| method | seeds | {' | '.join(keys)} |",
         "|---|---|" + "---|" * len(keys),

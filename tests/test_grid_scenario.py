@@ -13,8 +13,7 @@ from mjx_robust.grid import DispatchProblem, load_case
 from mjx_robust.grid.case import GEN
 from mjx_robust.grid.reference import runpf_quiet
 from mjx_robust.recording import entity_paths
-from mjx_robust.runner import run_scenario, validate_run
-from mjx_robust.scenarios import load, spec
+from mjx_robust.scenarios import load
 from mjx_robust.scenarios.grid import case_data, dispatch_problem
 
 
@@ -98,20 +97,33 @@ def test_failure_level_and_nonconvergence_cost():
     assert np.isinf(d.nonconverged_cost)
 
 
-def test_smoke_run_records_before_and_after_and_validates_against_pypower(tmp_path):
-    out = tmp_path / "run"
-    summary = run_scenario("grid-14", out, method="mala", seed=0, overrides=spec("grid-14").smoke)
-    assert summary["dims"] == {"design": 32, "failure": 20}
-    paths = set(entity_paths(out / "failures.rrd"))
-    n_failures = spec("grid-14").smoke["n_failures"]
-    for stage in ("before", "after"):
+def test_recorder_draws_before_and_after_and_validation_matches_pypower(tmp_path):
+    """The recorder's entities, and the PYPOWER replay of designs and failures (the CLI run itself is
+    covered by the shared contract test with the smoke configuration)."""
+    from mjx_robust.recording import recording
+    from mjx_robust.scenarios.base import Artifacts
+    from mjx_robust.scenarios.grid import validate
+
+    scenario = load("grid-14")
+    d = dispatch_problem(scenario.params)
+    problem = scenario.problem
+    initial = problem.design_prior.sample(jax.random.key(0))
+    design = {k: jnp.asarray(v) for k, v in d.nominal_design().items()}
+    failures = jax.vmap(problem.failure_prior.sample)(jax.random.split(jax.random.key(1), 3))
+    artifacts = Artifacts(initial_design=initial, initial_failures=failures[:2], design=design, failures=failures, history={})
+    with recording(tmp_path / "failures.rrd"):
+        scenario.record(artifacts)
+    paths = set(entity_paths(tmp_path / "failures.rrd"))
+    for stage, n in (("before", 2), ("after", 3)):
         for part in ("lines", "buses", "summary"):
             assert f"/{stage}/design/{part}" in paths
-            for i in range(n_failures):
+            for i in range(n):
                 assert f"/{stage}/failure_{i}/{part}" in paths
-    report = validate_run(out, backend="pypower", samples=3)
-    for stage in ("before", "after"):
+        assert f"/{stage}/failure_{n}/lines" not in paths
+    report = validate(scenario, artifacts, "pypower", 3, 0)
+    for stage, n in (("before", 2), ("after", 3)):
+        assert report[stage]["samples"] == n + 3
         assert report[stage]["nonfinite_ours"] == report[stage]["nonfinite_pypower"]
         assert report[stage]["max_abs_cost_difference"] < 0.01  # float32 solve vs PYPOWER's float64
     with pytest.raises(ConfigError, match="PYPOWER"):
-        validate_run(out, backend="mjx", samples=1)
+        validate(scenario, artifacts, "mjx", 1, 0)
