@@ -23,7 +23,7 @@ from mjx_robust.f16.control import IDX
 
 REFERENCE = Path(__file__).with_name("test_f16_reference.json")
 
-GCAS_ONLY_15S = sim.SimConfig()  # the paper's 15 s at dt = 0.01, RK4
+GCAS_ONLY_15S = sim.SimConfig()  # the paper's 15 s at dt = 0.01, forward Euler
 POLICY = policy.PolicyConfig()
 
 
@@ -111,6 +111,17 @@ def test_gcas_rolls_wings_level_then_pulls_up():
     assert h.min() > 0 and h[-1] > h.min()  # bottomed out and climbed
     path_angle = flight.states[:, IDX["theta"]] - flight.states[:, IDX["alpha"]]
     assert path_angle.max() > 0
+
+
+def test_rk4_and_euler_agree_on_a_recovery():
+    """The two integrators at dt = 0.01 s fly the same GCAS recovery (a 900 -> ~1700 ft
+    pull-up) to within 6 ft of altitude (measured: 4.2 ft, at the end) and 0.2 deg of pitch
+    over 15 s."""
+    x0 = jnp.stack([_x0(900.0, np.deg2rad(60.0), np.deg2rad(-20.0), 0.0, 0.0)])
+    euler = np.asarray(_fly_many(GCAS_ONLY_15S)(x0).states[0])
+    rk4 = np.asarray(_fly_many(GCAS_ONLY_15S._replace(integrator="rk4"))(x0).states[0])
+    assert np.max(np.abs(euler[:, IDX["h"]] - rk4[:, IDX["h"]])) < 6.0
+    assert np.max(np.abs(euler[:, IDX["theta"]] - rk4[:, IDX["theta"]])) < np.deg2rad(0.2)
 
 
 def test_crash_freezes_the_state_and_costs_at_least_15():

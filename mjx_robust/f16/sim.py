@@ -5,10 +5,12 @@ initial altitude, roll, pitch and roll and pitch rates; every other state is
 the trimmed level flight :data:`~mjx_robust.f16.control.TRIM_STATE`. The
 outer loop (GCAS + gated neural residual) runs at ``1/dt`` with a zero-order
 hold; the 16-state closed loop (plant + LQR low-level controller) is
-integrated with classical fourth-order Runge-Kutta at step ``dt`` (the
-benchmark's model is a plain ODE; we use fixed-step RK4 where the benchmark
-uses an adaptive RK45, which at dt = 0.01 s agrees to far below the cost's
-resolution).
+integrated at step ``dt`` with forward Euler by default — what the paper's
+reference code does — or classical fourth-order Runge-Kutta
+(``integrator="rk4"``). At dt = 0.01 s the two agree closely: on 1000 prior
+initial conditions under the GCAS alone the median |J_euler - J_rk4| was
+2e-5 and 2 of 1000 flights changed side of the failure level (both within a
+hair of it); RK4 costs about 3x (forward) to 5x (gradient) as much.
 
 The flight stops — the state freezes for the rest of the horizon — the first
 time the aircraft reaches the ground (``h <= 0``), leaves the envelope in which
@@ -79,7 +81,7 @@ class SimConfig(NamedTuple):
     horizon_s: float = 15.0
     dt: float = 0.01
     softmin_temperature_ft: float = 1.0
-    integrator: str = "rk4"  # rk4 (classical Runge-Kutta) | euler (forward Euler)
+    integrator: str = "euler"  # euler (forward Euler, as the paper's reference code) | rk4 (classical Runge-Kutta)
     remat: bool = True  # recompute each step in the backward pass (memory O(T * 16) instead of O(T * model))
 
     @property

@@ -9,7 +9,8 @@ initial altitude, roll, pitch, roll rate and pitch rate,
     h ~ N(1500, 200) ft, phi ~ N(0, pi/8), theta ~ N(-pi/5, pi/8), p ~ N(0, pi/8), q ~ N(0, pi/8)
 
 (independent; the prior is a Normal on the 5-vector, so each coordinate has its
-own random draw), the others from trim. 15 s at dt = 0.01 s, stopped at ground
+own random draw), the others from trim. 15 s at dt = 0.01 s (forward Euler, as
+the reference code; RK4 on request), stopped at ground
 contact or on leaving the model's envelope. ``J >= 15`` is a failure; every
 crash has ``J >= 20`` (see :mod:`mjx_robust.f16.sim`).
 
@@ -43,7 +44,7 @@ Y_SCALE = np.array([200.0, np.pi / 8, np.pi / 8, np.pi / 8, np.pi / 8])
 PARAMS: dict[str, Any] = {
     "horizon_s": 15.0,  # s
     "dt": 0.01,  # s, RK4 step and control period
-    "integrator": "rk4",  # rk4 | euler
+    "integrator": "euler",  # euler (the reference code's) | rk4
     "softmin_temperature_ft": 1.0,  # ft, temperature of the log-sum-exp minimum of the altitude
     "remat": True,  # recompute steps in the backward pass (bounded memory)
     "hidden": 32,  # units in each of the two hidden layers
