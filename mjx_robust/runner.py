@@ -202,7 +202,7 @@ def run_scenario(
             designs = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], initial_design)
             before = Engine(scenario.problem, before_cfg, mode="predict", designs=designs).run(jax.random.fold_in(key, BEFORE_KEY_SALT))
             before_failures = before.failures
-    else:  # DR predicts nothing: its "failures" are the fixed prior samples
+    if before_failures is None:  # DR predicts nothing, and before_rounds=0 skips it: prior samples stand in
         before_failures = result.initial_failures
 
     problem = scenario.problem
