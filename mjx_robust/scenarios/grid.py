@@ -278,7 +278,9 @@ SCENARIOS = [
         name="grid-57",
         description="AC dispatch on IEEE 57-bus under line failures (x 98: gen P/|V|, loads P/Q; y 80 line states)",
         params=_params("case57"),
-        run=_run(1e-2),
+        # tau_y: the paper gives 1e-2 or 1e-3 for 57 buses; 1e-2 left MALA's failure chains at 3-4 %
+        # acceptance here (measured, 2 seeds), so 1e-3
+        run=_run(1e-3),
         make_problem=make_problem,
         record=record,
         validate=validate,
