@@ -191,7 +191,7 @@ def test_gradients_match_finite_differences():
         key = jax.random.key(1)
         design = policy.design_prior(POLICY).sample(key)
         design = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), design)
-        design["threshold"] = jnp.asarray(-0.75, jnp.float64)  # 250 ft: the gate is half open
+        design["threshold"] = jnp.asarray(-7.5, jnp.float64)  # 250 ft: the gate is half open
         y = jnp.asarray([250.0, 0.0, -0.3, 0.0, 0.05], jnp.float64)
         x0 = sim.initial_state(y)
         value_fn, grad_fn = _grad_fn(1.0)
@@ -234,10 +234,12 @@ def test_scenario_problem_and_priors():
     assert np.all(np.abs(z.std(0) - 1) < 0.05)
     corr = np.corrcoef(z.T) - np.eye(5)
     assert np.max(np.abs(corr)) < 4 / np.sqrt(4000)
-    # the design prior: every normalised parameter in [-1, 1]
+    # the design prior: every normalised parameter in [-B, B], B = 10; the threshold maps to [0, 2000] ft
     design = problem.design_prior.sample(jax.random.key(1))
     assert set(design) == {"w1", "b1", "w2", "b2", "w3", "b3", "threshold"}
-    assert all(float(jnp.max(jnp.abs(v))) <= 1.0 for v in design.values())
+    assert all(float(jnp.max(jnp.abs(v))) <= 10.0 for v in design.values())
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(-10.0)}, POLICY)) == 0.0
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(10.0)}, POLICY)) == 2000.0
 
 
 def test_zero_residual_design_is_the_reference_gcas():

@@ -1,15 +1,22 @@
 """The design: a neural residual on top of the GCAS, active below a learned altitude threshold.
 
-A design is a dict PyTree of *normalised* parameters, every one in ``[-1, 1]``
-under the prior (a smooth uniform box, :class:`mjx_robust.priors.SmoothUniform`):
+A design is a dict PyTree of *normalised* parameters, every one uniform on
+``[-B, B]`` under the prior (a smooth uniform box,
+:class:`mjx_robust.priors.SmoothUniform`; ``B = prior_box``, default 10):
 
 * ``w1, b1, w2, b2, w3, b3``: an MLP ``features (15) -> 32 -> 32 -> 4`` with tanh
   hidden units. Layer weights and biases are the normalised values divided by
-  ``sqrt(fan_in)``, so the prior is the usual ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``
-  initialisation while every coordinate has the same scale for the samplers'
-  step size (``tau = 1e-2`` moves a coordinate by ~0.14 of a box of width 2).
+  ``B * sqrt(fan_in)``, so a prior sample is the usual
+  ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))`` initialisation whatever ``B``, and every
+  coordinate has the same scale for the samplers' step size.
 * ``threshold``: the altitude below which the residual acts, mapped linearly
-  from ``[-1, 1]`` to ``[threshold_low_ft, threshold_high_ft]``.
+  from ``[-B, B]`` to ``[threshold_low_ft, threshold_high_ft]``.
+
+Why ``B = 10``: with the paper's ``tau_x = 1e-2`` a proposal moves each of the
+1701 coordinates by ``sqrt(2 tau) = 0.14``; in a box of width 2 a random-walk
+proposal almost surely leaves the box in some coordinate. Measured on the prior
+alone (lambda = 0, 10 chains x 50 steps): box +-1 (wall sharpness 50) gives
+acceptance 1e-19 (MALA) and 0 (RMH); box +-10 gives 0.99 (MALA) and 0.23 (RMH).
 
 The residual's output is ``tanh`` of the last layer times per-channel scales, added
 to the GCAS reference ``(Nz, ps, Ny+r, throttle)``, and multiplied by a smooth
@@ -43,6 +50,7 @@ N_OUTPUTS = 4
 
 class PolicyConfig(NamedTuple):
     hidden: int = 32
+    prior_box: float = 10.0  # B: every normalised design parameter is uniform on [-B, B]
     threshold_low_ft: float = 0.0
     threshold_high_ft: float = 2000.0
     switch_width_ft: float = 50.0  # width of the sigmoid gate
@@ -52,6 +60,8 @@ class PolicyConfig(NamedTuple):
     scale_throttle: float = 0.5
 
     def check(self) -> None:
+        if not self.prior_box > 0:
+            raise ConfigError(f"f16: prior_box must be > 0; got {self.prior_box}")
         if self.hidden < 1:
             raise ConfigError(f"f16: hidden must be >= 1; got {self.hidden}")
         if not self.threshold_high_ft > self.threshold_low_ft:
@@ -78,14 +88,16 @@ class PolicyConfig(NamedTuple):
 
 
 def design_prior(cfg: PolicyConfig) -> priors.Joint:
-    """Smooth uniform on ``[-1, 1]`` for every normalised design parameter."""
+    """Smooth uniform on ``[-B, B]`` for every normalised design parameter."""
     cfg.check()
-    return priors.Joint({name: priors.SmoothUniform(-1.0, 1.0, shape=shape) for name, shape in cfg.shapes().items()})
+    b = cfg.prior_box
+    return priors.Joint({name: priors.SmoothUniform(-b, b, shape=shape) for name, shape in cfg.shapes().items()})
 
 
 def threshold_ft(design: Mapping[str, Any], cfg: PolicyConfig):
     lo, hi = cfg.threshold_low_ft, cfg.threshold_high_ft
-    return lo + (design["threshold"] + 1.0) * 0.5 * (hi - lo)
+    b = cfg.prior_box
+    return lo + (design["threshold"] + b) / (2 * b) * (hi - lo)
 
 
 def gate(design: Mapping[str, Any], h, cfg: PolicyConfig):
@@ -120,17 +132,18 @@ def features(x, mode):
     )
 
 
-def _layer(z, w, b):
-    scale = 1.0 / math.sqrt(w.shape[0])
+def _layer(z, w, b, box):
+    scale = 1.0 / (box * math.sqrt(w.shape[0]))
     return z @ (w * scale) + b * scale
 
 
 def residual_reference(design: Mapping[str, Any], x, mode, cfg: PolicyConfig):
     """The gated residual added to the GCAS reference ``(Nz, ps, Ny+r, throttle)``."""
     z = features(x, mode)
-    z = jnp.tanh(_layer(z, design["w1"], design["b1"]))
-    z = jnp.tanh(_layer(z, design["w2"], design["b2"]))
-    out = jnp.tanh(_layer(z, design["w3"], design["b3"]))
+    box = cfg.prior_box
+    z = jnp.tanh(_layer(z, design["w1"], design["b1"], box))
+    z = jnp.tanh(_layer(z, design["w2"], design["b2"], box))
+    out = jnp.tanh(_layer(z, design["w3"], design["b3"], box))
     scales = jnp.asarray([cfg.scale_nz, cfg.scale_ps, cfg.scale_ny_r, cfg.scale_throttle], dtype=out.dtype)
     return gate(design, x[IDX["h"]], cfg) * out * scales
 
