@@ -18,7 +18,12 @@ from typing import Any, Sequence
 
 from mjx_robust.errors import MjxRobustError
 
-__all__ = ["main"]
+__all__ = ["main", "XLA_CPU_WORKAROUND"]
+
+#: XLA CPU's YNNPACK reduce fusions deadlocked formation rounds intermittently with
+#: jaxlib 0.10.2 on CPU (5 of 8 tries; 0 of 6 with this flag). The command line turns
+#: them off unless XLA_FLAGS already says otherwise; it is a CPU-only flag.
+XLA_CPU_WORKAROUND = "--xla_cpu_experimental_ynn_fusion_type="
 
 
 class _Parser(argparse.ArgumentParser):
@@ -205,7 +210,16 @@ def _maybe_distributed(args) -> None:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
 
 
+def _xla_cpu_workaround() -> None:
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if XLA_CPU_WORKAROUND.split("=")[0] not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + XLA_CPU_WORKAROUND).strip()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _xla_cpu_workaround()  # before JAX starts its backend (no effect if it already has)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -22,7 +22,7 @@ ARGS = ["run", "toy-gaussian", "--method", "mala", "--seed", "2", "--quiet", "--
 def env_with(devices: int) -> dict:
     env = dict(os.environ)
     env["JAX_PLATFORMS"] = "cpu"
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices} " + os.environ.get("XLA_FLAGS", "")
     return env
 
 
