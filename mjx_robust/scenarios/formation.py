@@ -80,6 +80,8 @@ RUN = {
 }
 
 SMOKE = {
+    "n": 3,  # drones
+    "n_free": 2,
     "duration": 1.0,  # 20 steps
     "wind_hidden": 4,
     "rounds": 3,
