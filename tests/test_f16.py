@@ -140,6 +140,14 @@ def test_crash_freezes_the_state_and_costs_at_least_15():
     assert costs[1] < 1.0  # level flight at 1500 ft
 
 
+def test_cost_takes_roll_and_pitch_modulo_two_pi():
+    """A flight that has rolled a full turn costs the same as one that has not."""
+    cfg = sim.SimConfig(horizon_s=0.1)
+    states = jnp.tile(_x0(900.0, 0.3, -0.4, 0.0, 0.0), (10, 1))
+    turned = states.at[:, IDX["phi"]].add(2 * np.pi).at[:, IDX["theta"]].add(-2 * np.pi)
+    assert float(sim.cost_from_flight(turned, cfg)) == pytest.approx(float(sim.cost_from_flight(states, cfg)), abs=1e-6)
+
+
 def test_crash_implies_failure_on_prior_samples():
     """On 400 prior initial conditions (GCAS alone): every crash has J >= 20, and every
     J >= 15 has come within 60 ft of the ground (the failure level means 'crashed or nearly')."""

@@ -25,7 +25,11 @@ each of the ``T`` steps,
 
     J = ELU(200 - softmin_t h_t) / 10 + (1/T) sum_t [(phi/pi)^2 + (theta/pi)^2 + (alpha/pi)^2 + (beta/pi)^2]
 
-where ``softmin_t h_t = -s log sum_t exp(-h_t / s)`` (temperature ``s`` in ft).
+where ``softmin_t h_t = -s log sum_t exp(-h_t / s)`` (temperature ``s`` in ft) and
+roll and pitch are taken in (-pi, pi] (attitude is periodic; unwrapped, a flight
+that passes through the Euler-angle singularity at theta = -90 deg — about 1 in
+1000 prior samples starts beyond it — spins phi up to thousands of radians and
+J to ~1e4-1e8, all of them crashes anyway).
 Since the softmin is never above the true minimum and the second term is >= 0,
 a flight that reaches the ground (min h <= 0) has ``J >= ELU(200)/10 = 20``:
 **crash implies J >= 15**, the failure level. Conversely J >= 15 needs a
@@ -64,6 +68,7 @@ __all__ = [
     "out_of_envelope",
     "simulate",
     "cost_from_flight",
+    "wrap_angle",
     "flight_cost",
 ]
 
@@ -194,13 +199,19 @@ def simulate(
     return Flight(states, done, crashed, mode, u_ref, g)
 
 
+def wrap_angle(angle):
+    """``angle`` taken to (-pi, pi] (gradient 1 almost everywhere)."""
+    return angle - 2 * np.pi * jnp.round(angle / (2 * np.pi))
+
+
 def cost_from_flight(states, sim: SimConfig = SimConfig()):
     """The paper's cost of a flight's states (T, 16); see the module docstring."""
     s = sim.softmin_temperature_ft
     h = states[:, IDX["h"]]
     soft_min_h = -s * jax.nn.logsumexp(-h / s)
     assert (IDX["alpha"], IDX["beta"], IDX["phi"], IDX["theta"]) == (1, 2, 3, 4)
-    angles = states[:, 1:5] / np.pi  # alpha, beta, phi, theta
+    # alpha and beta are bounded by the envelope; roll and pitch are taken in (-pi, pi]
+    angles = jnp.concatenate([states[:, 1:3], wrap_angle(states[:, 3:5])], axis=-1) / np.pi
     return jax.nn.elu(200.0 - soft_min_h) / 10.0 + jnp.mean(jnp.sum(angles**2, axis=-1))
 
 
