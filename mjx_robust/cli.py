@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--seed", type=int, default=0)
     p_run.add_argument("--out", required=True, help="run folder")
     p_run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key or scenario parameter (repeatable)")
-    p_run.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p_run.add_argument("--resume", action="store_true", help="continue an interrupted run in --out (starts one if --out is empty or absent; a finished run is reported, not rerun)")
     p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
     p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -106,6 +106,14 @@ def test_refuses_to_overwrite_and_resume_mismatch(tmp_path, capsys):
     assert "started with seed=0" in capsys.readouterr().err
 
 
+def test_resume_starts_a_fresh_run_and_reports_a_finished_one(tmp_path, capsys):
+    out = tmp_path / "q"
+    assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", "--resume", *SMOKE]) == 0
+    first = io.read_json(out / "summary.json")
+    assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", "--resume", *SMOKE]) == 0
+    assert io.read_json(out / "summary.json") == first  # not rerun, not rewritten
+
+
 class _nullcontext:
     def __enter__(self):
         return self
