@@ -87,8 +87,13 @@ def make_problem(params: Mapping[str, Any]) -> Problem:
         raise ConfigError(f"failure_violation must be > 0 (p.u.); got {delta}")
     net = dispatch.network
     level = dispatch.max_generation_cost() + dispatch.penalty * delta
+
+    def cost(x, y):
+        # the engine runs float32; under JAX_ENABLE_X64 the power flow itself runs in float64
+        return dispatch.cost(x, y).astype(jnp.float32)
+
     return Problem(
-        cost=dispatch.cost,
+        cost=cost,
         design_prior=dispatch.design_prior(),
         failure_prior=line_state_prior(net.n_line, p_fail, scale),
         failure_level=level,
