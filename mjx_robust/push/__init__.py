@@ -1,1 +1,43 @@
-"""push"""
+"""push-franka: a Franka-like arm pushes a bottle-like object, simulated with contact in MuJoCo MJX.
+
+Modules:
+
+* :mod:`~mjx_robust.push.scene`: the MJCF scene (PyMJCF composition of ``models/*.xml``), the
+  pre-push configuration (mink IK), and per-object models (functional in MJX, recompiled on CPU);
+* :mod:`~mjx_robust.push.control`: task-space impedance and force control with gravity
+  compensation, one law for both back ends;
+* :mod:`~mjx_robust.push.episode`: the MJX episode, its outcome and cost, and exact gradients
+  (forward mode through the physics inside a ``custom_vjp``);
+* :mod:`~mjx_robust.push.policy`: the planning MLP (the design) and the object prior;
+* :mod:`~mjx_robust.push.problem`: the scenario's parameters and :class:`~mjx_robust.Problem`;
+* :mod:`~mjx_robust.push.cpu`: the same episode on CPU MuJoCo;
+* :mod:`~mjx_robust.push.validate`: ``mjx-robust validate --backend cpu``;
+* :mod:`~mjx_robust.push.record`: the rerun drawing of episodes.
+
+CPU notes (jaxlib 0.10.2, measured on the 2-core development machine). Set
+:data:`CPU_XLA_FLAGS` in ``XLA_FLAGS`` before JAX creates its CPU client (``cpu_xla_flags``):
+
+* ``--xla_cpu_use_fusion_emitters=false``: XLA's new CPU fusion emitters turn MJX's kinematics
+  into code about a thousand times slower (1.5 s against 0.4 ms for one ``mjx.kinematics`` of
+  this arm);
+* ``--xla_cpu_experimental_ynn_fusion_type=`` and ``--xla_cpu_multi_thread_eigen=false``:
+  batched gradient episodes hung forever in ``block_until_ready`` without them (all threads
+  parked on futexes), the known YNN-fusion and Eigen-pool hangs of jaxlib 0.10.2
+  (jax-ml/jax#39257).
+
+GPUs are not affected by these flags.
+"""
+
+from __future__ import annotations
+
+__all__ = ["CPU_XLA_FLAGS", "cpu_xla_flags"]
+
+#: XLA flags for CPU runs of MJX (see the module docstring).
+CPU_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_cpu_experimental_ynn_fusion_type= --xla_cpu_multi_thread_eigen=false"
+
+
+def cpu_xla_flags(existing: str | None = None) -> str:
+    """``existing`` XLA flags plus those of :data:`CPU_XLA_FLAGS` that it does not set itself."""
+    existing = (existing or "").strip()
+    extra = [f for f in CPU_XLA_FLAGS.split() if f.split("=")[0] not in existing]
+    return " ".join([existing, *extra]).strip()
