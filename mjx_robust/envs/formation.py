@@ -17,6 +17,7 @@ Exogenous y: ``{"wind": MLP weights, "links": (n (n - 1) / 2,)}``.
   every layer, scaled so that the force saturates at ``max_wind_force`` (0.5 N):
   ``f(p) = F tanh(W3 tanh(W2 tanh(W1 p + b1) + b2) + b3)``. With ``h = 32`` that is
   1218 numbers (the authors' wind network).
+* Wind weights and biases have prior N(0, ``wind_weight_std``^2) (default 1).
 * Links: one number per unordered pair; strength ``s_ij = sigmoid(4 y_ij)`` and
   ``y_ij ~ N(mu, 1)`` with ``mu = -Phi^{-1}(0.02)``, so a link is failed
   (``y_ij < 0``, ``s_ij < 1/2``) with probability 2 %.
@@ -105,7 +106,7 @@ class FormationEnv:
     kd: float = 5.0  # N s/m
     max_wind_force: float = 0.5  # N
     wind_hidden: int = 32  # width of the wind MLP's hidden layers
-    wind_weight_scale: float = 1.0  # prior std of each wind weight = scale / sqrt(fan_in)
+    wind_weight_std: float = 1.0  # prior std of every wind weight and bias
     link_failure_prob: float = 0.02  # prior P(y_ij < 0)
     link_sharpness: float = 4.0  # s_ij = sigmoid(link_sharpness * y_ij)
     com_weight: float = 10.0  # weight of |COM_T - goal|
@@ -124,7 +125,7 @@ class FormationEnv:
         if self.wind_hidden < 1:
             raise ConfigError(f"formation: wind_hidden must be >= 1; got {self.wind_hidden}")
         for name in ("width", "height", "radius", "adjacency_sharpness", "duration", "dt", "mass", "kp", "kd",
-                     "wind_weight_scale", "link_sharpness", "connectivity_eps"):
+                     "wind_weight_std", "link_sharpness", "connectivity_eps"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"formation: {name} must be a positive number; got {value}")
@@ -184,10 +185,7 @@ class FormationEnv:
         return priors.SmoothUniform(lo, hi, shape=(self.n, self.n_free, 2))
 
     def failure_prior(self) -> priors.Joint:
-        wind = {}
-        for name, shape in wind_shapes(self.wind_hidden).items():
-            fan_in = 2 if name in ("w1", "b1") else self.wind_hidden
-            wind[name] = priors.Normal(0.0, self.wind_weight_scale / math.sqrt(fan_in), shape=shape)
+        wind = {name: priors.Normal(0.0, self.wind_weight_std, shape=shape) for name, shape in wind_shapes(self.wind_hidden).items()}
         return priors.Joint({"wind": wind, "links": priors.Normal(self.link_mean(), 1.0, shape=(self.n_links,))})
 
     def strengths(self, links: jax.Array) -> jax.Array:

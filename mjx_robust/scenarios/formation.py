@@ -11,9 +11,12 @@ from REFERENCE.md and the authors' set-up):
 * drones start in a column at the left of the box (the arena less R), spaced evenly
   (5 drones: 0.5 m apart, exactly R; 10 drones: 0.22 m); the goal of the centre of
   mass is the middle of the box's right edge;
-* design prior: uniform over the box (log-sigmoid walls); wind weights ~ N(0, 1/fan_in)
-  (each weight's scale is 1/sqrt(fan_in), the usual initialisation scale); links
-  ~ N(2.054, 1), so each link has failed (y < 0) with probability 2 %;
+* design prior: uniform over the box (log-sigmoid walls); wind weights and biases
+  ~ N(0, 1) (the authors' prior constrains only the mean wind speed, which is not a
+  proper prior; a standard normal keeps the paper's tau = 1e-3 usable: a prior-only
+  random-walk move over the 1218 weights is accepted ~40 % of the time, whereas with
+  the initialisation scale N(0, 1/fan_in) not one move in a full run was accepted);
+  links ~ N(2.054, 1), so each link has failed (y < 0) with probability 2 %;
 * ``lambda_2`` every 5th step (4 Hz) by default, for speed (see the env's docstring);
 * dims: x = 30 (5 drones, 3 free points each) and 100 (10 drones, 5 free points each),
   the paper's; y = 1228 and 1263 (the paper says 1280 for both; see the env's docstring).
@@ -23,11 +26,12 @@ K = 50, M = 5, n_q = 5) with tempering ``lambda_k = 1 - exp(-5 t_k)`` **on**
 (``tempering = 5``, the paper's table; the authors' script has it off unless asked)
 and gradient clipping at global norm 10 (REFERENCE.md: the formation runs clip at 10).
 
-Failure level: ``J >= 10``. With the formation at its goal, that is
-``max_t 1/(lambda_2 + 0.01) >= 10``, i.e. ``lambda_2 <= 0.09`` at some instant: the
-communication graph has all but come apart (a connected path of 5 drones 0.5 m apart
-has lambda_2 = 0.19; a disconnected one has 0). A formation that ends 1 m or more from
-its goal also counts.
+Failure level: ``J >= 20``, twice the cost of a healthy formation that reaches its goal
+(5 drones in a chain 0.5 m apart have lambda_2 = 0.19, a connectivity term of ~5; a
+centre of mass within 0.5 m of the goal adds <= 5). It takes a collapse of the
+communication graph (lambda_2 <= 0.09 at some instant, say, with the formation within
+1 m of its goal; a failed link in a chain gives lambda_2 ~ 0) or a formation that ends
+>= 1.5 m from its goal.
 """
 
 from __future__ import annotations
@@ -60,11 +64,11 @@ PARAM_DEFAULTS: dict[str, Any] = {
     "kd": 5.0,  # N s/m
     "max_wind_force": 0.5,  # N
     "wind_hidden": 32,  # hidden width of the wind MLP
-    "wind_weight_scale": 1.0,  # prior std of a wind weight, times 1/sqrt(fan_in)
+    "wind_weight_std": 1.0,  # prior std of every wind weight and bias
     "link_failure_prob": 0.02,
     "max_sharpness": 20.0,  # smooth max over time; 0 = hard max
     "connectivity_every": 5,  # lambda_2 at every 5th step (4 Hz); 1 = every step
-    "failure_level": 10.0,
+    "failure_level": 20.0,
 }
 
 RUN = {
@@ -109,7 +113,7 @@ def make_env(params: Mapping[str, Any]) -> FormationEnv:
         kd=float(params["kd"]),
         max_wind_force=float(params["max_wind_force"]),
         wind_hidden=int(params["wind_hidden"]),
-        wind_weight_scale=float(params["wind_weight_scale"]),
+        wind_weight_std=float(params["wind_weight_std"]),
         link_failure_prob=float(params["link_failure_prob"]),
         max_sharpness=float(params["max_sharpness"]),
         connectivity_every=int(params["connectivity_every"]),
@@ -232,6 +236,6 @@ def _spec(name: str, description: str, **params: Any) -> ScenarioSpec:
 
 
 SCENARIOS = [
-    _spec("formation-5", "5 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up (J >= 10: near-disconnect)"),
+    _spec("formation-5", "5 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up (J >= 20: comm graph collapses)"),
     _spec("formation-10", "10 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up", n=10, n_free=5),
 ]
