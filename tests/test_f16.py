@@ -250,6 +250,17 @@ def test_scenario_problem_and_priors():
     assert float(policy.threshold_ft({"threshold": jnp.asarray(10.0)}, POLICY)) == 2000.0
 
 
+def test_whitened_failures_map_to_the_paper_prior():
+    """With whiten_failures, y is standard normal and the initial condition is loc + scale * y."""
+    from mjx_robust.scenarios import f16 as f16_scenario
+
+    sc = scenarios.load("f16-gcas", whiten_failures=True)
+    z = sc.problem.failure_prior.sample(jax.random.key(2))
+    assert sc.problem.failure_prior.loc.tolist() == [0.0] * 5
+    phys = np.asarray(f16_scenario.initial_conditions(z, sc.params))
+    np.testing.assert_allclose(phys, f16_scenario.Y_LOC + f16_scenario.Y_SCALE * np.asarray(z), rtol=1e-6)
+
+
 def test_zero_residual_design_is_the_reference_gcas():
     """A design with a zero output layer flies exactly like the GCAS alone."""
     cfg = sim.SimConfig(horizon_s=0.5)
