@@ -38,8 +38,9 @@ def block(tree):
 
 def time_size(scenario_name, n, mode, substeps, repeats, overrides):
     n_x = n if mode == "both" else 10
-    overrides = {"quench_rounds": 0, **overrides}  # timing the sampling rounds
-    sc = mr.scenarios.load(scenario_name, **overrides, n_designs=n_x, n_failures=n, substeps=substeps, rounds=repeats + 1, test_samples=100)
+    settings = {"quench_rounds": 0, "test_samples": 100, **overrides}  # timing the sampling rounds
+    settings.update(n_designs=n_x, n_failures=n, substeps=substeps, rounds=repeats + 1)
+    sc = mr.scenarios.load(scenario_name, **settings)
     eng = Engine(sc.problem, sc.config)
     key = jax.random.key(0)
     state = eng.init(key)
