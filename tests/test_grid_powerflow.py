@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mjx_robust.errors import CaseDataError
-from mjx_robust.grid import DispatchProblem, load_case, solve_power_flow
+from mjx_robust.grid import DispatchProblem, branch_flows, load_case, solve_power_flow
 from mjx_robust.grid.case import BRANCH, BUS, GEN
 from mjx_robust.grid.dispatch import line_state_prior
 from mjx_robust.grid.reference import operating_case, reference_evaluation, runpf_quiet
@@ -178,6 +178,20 @@ def test_renumbered_case_with_status_columns_and_shared_bus_matches_runpf():
     np.testing.assert_allclose(ours.gen_p, res["gen"][net.gen_rows, GEN.PG] / net.base_mva, atol=TOL_SLACK)
     shared = net.gen_bus == net.gen_bus[1]
     assert shared.sum() == 2 and not np.isclose(ours.gen_q[shared][0], ours.gen_q[shared][1])
+
+
+def test_branch_flows_match_runpf_float64():
+    """Power into each line at both ends (MATPOWER's PF, QF, PT, QT columns), with a line halved."""
+    case = case_data("case57")
+    with jax.enable_x64(True):
+        net = load_case(case, "case57")
+        s = np.ones(net.n_line)
+        s[10] = 0.5
+        r = solve_power_flow(net, s)
+        flows = np.stack([np.asarray(f) for f in branch_flows(net, r.vm, r.va, s)], axis=1) * net.base_mva
+    res, ok = runpf_quiet(operating_case(case, net, s))
+    assert ok
+    np.testing.assert_allclose(flows, res["branch"][net.line_rows][:, 13:17], atol=1e-6)  # MW / MVAr
 
 
 def test_vmap_over_1000_line_state_samples_converges():

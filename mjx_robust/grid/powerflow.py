@@ -323,24 +323,8 @@ class PowerFlowSolver:
 
 def branch_flows(net: Network, vm, va, line_states):
     """Power entering each line at its from and to ends (p.u.): ``(pf, qf, pt, qt)``."""
-    dt = vm.dtype
-    s = jnp.asarray(line_states, dt)
-    vr, vi = vm * jnp.cos(va), vm * jnp.sin(va)
-    f, t = net.line_from, net.line_to
-
-    def current(y_a, y_b, a, b):  # s * (y_a V_a + y_b V_b), complex product in reals
-        ar, ai = jnp.asarray(y_a.real, dt), jnp.asarray(y_a.imag, dt)
-        br, bi = jnp.asarray(y_b.real, dt), jnp.asarray(y_b.imag, dt)
-        re = ar * vr[a] - ai * vi[a] + br * vr[b] - bi * vi[b]
-        im = ar * vi[a] + ai * vr[a] + br * vi[b] + bi * vr[b]
-        return s * re, s * im
-
-    def power(a, i_re, i_im):  # V_a conj(I)
-        return vr[a] * i_re + vi[a] * i_im, vi[a] * i_re - vr[a] * i_im
-
-    pf, qf = power(f, *current(net.yff, net.yft, f, t))
-    pt, qt = power(t, *current(net.ytf, net.ytt, f, t))
-    return pf, qf, pt, qt
+    s = jnp.asarray(line_states, vm.dtype)
+    return tuple(s * flow for flow in _unit_line_flows(net, vm, va))
 
 
 def generator_outputs(net: Network, p, q, pd, qd, pg_set):
