@@ -14,16 +14,21 @@ Modules:
 * :mod:`~mjx_robust.push.validate`: ``mjx-robust validate --backend cpu``;
 * :mod:`~mjx_robust.push.record`: the rerun drawing of episodes.
 
-CPU notes (jaxlib 0.10.2, measured on the 2-core development machine). Set
-:data:`CPU_XLA_FLAGS` in ``XLA_FLAGS`` before JAX creates its CPU client (``cpu_xla_flags``):
+CPU notes (jaxlib 0.10.2, measured on the 2-core development machine):
 
-* ``--xla_cpu_use_fusion_emitters=false``: XLA's new CPU fusion emitters turn MJX's kinematics
-  into code about a thousand times slower (1.5 s against 0.4 ms for one ``mjx.kinematics`` of
-  this arm);
-* ``--xla_cpu_experimental_ynn_fusion_type=`` and ``--xla_cpu_multi_thread_eigen=false``:
-  batched gradient episodes hung forever in ``block_until_ready`` without them (all threads
-  parked on futexes), the known YNN-fusion and Eigen-pool hangs of jaxlib 0.10.2
-  (jax-ml/jax#39257).
+* XLA's new CPU fusion emitters turn MJX's kinematics into code about a thousand times slower
+  (1.5 s against 0.4 ms for one ``mjx.kinematics`` of this arm): set :data:`CPU_XLA_FLAGS`
+  (``--xla_cpu_use_fusion_emitters=false``, plus two precautions against known jaxlib 0.10.2
+  CPU hangs: no YNN fusion, jax-ml/jax#39257, and single-threaded Eigen) in ``XLA_FLAGS``
+  before JAX creates its CPU client (:func:`cpu_xla_flags`).
+* Batched gradient episodes hung forever: both threads of XLA's pool sat in batched LAPACK
+  triangular solves (``lapack_strsm`` / ``ParallelBatchMap``) waiting for each other. The
+  physics therefore avoids LAPACK where it can: the controller solves its small SPD systems
+  with an unrolled Cholesky (:func:`mjx_robust.push.control.solve_spd`) and MJX factorises the
+  inertia sparsely (plain JAX). MJX's Newton solver still calls LAPACK on its 13 x 13 Hessian;
+  batches of 700 gradient lanes (the engine's prediction step) ran without hanging.
+* ``vmap`` of ``jvp`` with a shared primal ran MJX's solver 20 to 500 times slower, erratically;
+  each forward-mode direction therefore gets its own lane (:mod:`mjx_robust.push.episode`).
 
 GPUs are not affected by these flags.
 """

@@ -14,8 +14,11 @@ An episode has three phases (times in seconds from the start):
    damper limits its free speed to ``F / push_damping``, and the force fades out before the
    tip has travelled ``travel`` (the arm's reach). Height, lateral
    position and orientation stay under impedance control.
-3. *coast* (until ``t_descend + t_push + t_coast``): the push force ramps off, the tip is only
-   damped, and the object slides to rest.
+3. *coast* (until ``t_descend + t_push + t_coast``): the push force ramps off, the tip is
+   damped to a stop, and the object slides to rest.
+
+Throughout, a one-sided spring keeps the tip from passing ``travel`` beyond its start (near
+full stretch the arm is close to singular).
 
 Joint torques: ``tau = J^T (Lambda a* + f_push) + qfrc_bias + K_q (q_nom - q) - D_q qdot``,
 clipped to the actuators' limits (87 / 12 N m). ``J`` is the tip's 6 x 7 Jacobian,
@@ -38,7 +41,7 @@ import numpy as np
 
 from mjx_robust.errors import ConfigError
 
-__all__ = ["ControllerConfig", "ControlConstants", "control_law", "smoothstep", "phase_weights"]
+__all__ = ["ControllerConfig", "ControlConstants", "control_law", "smoothstep", "phase_weights", "solve_spd"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +93,29 @@ def smoothstep(xp: Any, s):
     return s * s * (3.0 - 2.0 * s)
 
 
+def solve_spd(xp: Any, a, b):
+    """``a^-1 b`` for a small symmetric positive definite ``a`` (n, n) and ``b`` (n, k).
+
+    An unrolled Cholesky factorisation in plain array arithmetic (n is static): no LAPACK call,
+    so a batch of them never reaches XLA:CPU's threaded batched LAPACK kernels (see
+    :mod:`mjx_robust.push`), and the same code runs under NumPy.
+    """
+    n = a.shape[0]
+    low = [[None] * n for _ in range(n)]
+    for j in range(n):
+        diag = a[j, j] - sum((low[j][k] * low[j][k] for k in range(j)), 0.0)
+        low[j][j] = xp.sqrt(xp.maximum(diag, 1e-12))
+        for i in range(j + 1, n):
+            low[i][j] = (a[i, j] - sum((low[i][k] * low[j][k] for k in range(j)), 0.0)) / low[j][j]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum((low[i][k] * y[k] for k in range(i)), 0.0)) / low[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), 0.0)) / low[i][i]
+    return xp.stack(x)
+
+
 def phase_weights(xp: Any, t, cfg: ControllerConfig):
     """(descent progress, push started, push force weight) at time ``t``, each in [0, 1]."""
     descent = smoothstep(xp, t / max(cfg.t_descend, 1e-9))
@@ -115,7 +141,10 @@ def control_law(xp: Any, t, z_push, force, tip_pos, tip_rot, jacp, jacr, mass, q
     v = jacp @ qdot
     w = jacr @ qdot
     z_ref = z0 + (z_push - z0) * descent
-    ax = (1.0 - started) * (cfg.kp * (x0 - tip_pos[0]) - cfg.kd * v[0])
+    x_end = x0 + cfg.travel
+    coast = started * (1.0 - push)  # after the push: stop the tip
+    wall = xp.maximum(tip_pos[0] - x_end, 0.0)  # never past the end of travel (the arm's reach)
+    ax = (1.0 - started) * (cfg.kp * (x0 - tip_pos[0]) - cfg.kd * v[0]) - coast * cfg.kd * v[0] - cfg.kp * wall
     ay = cfg.kp * (y0 - tip_pos[1]) - cfg.kd * v[1]
     az = cfg.kp * (z_ref - tip_pos[2]) - cfg.kd * v[2]
     target = consts.tool_rotation
@@ -126,8 +155,8 @@ def control_law(xp: Any, t, z_push, force, tip_pos, tip_rot, jacp, jacr, mass, q
     minv_jt = xp.linalg.solve(mass, jac.T)  # (7, 6)
     lam = xp.linalg.inv(jac @ minv_jt + 1e-6 * xp.eye(6))
     accel = xp.concatenate([xp.stack([ax, ay, az]), alpha])
-    room = smoothstep(xp, (x0 + cfg.travel - tip_pos[0]) / 0.03)  # 1 until 3 cm before the end of travel
-    fx = push * room * force - started * cfg.push_damping * v[0]
+    room = smoothstep(xp, (x_end - tip_pos[0]) / 0.03)  # 1 until 3 cm before the end of travel
+    fx = push * (room * force - cfg.push_damping * v[0])
     wrench = lam @ accel + xp.concatenate([xp.stack([fx]), xp.zeros(5, dtype=accel.dtype)])
     tau = jac.T @ wrench + bias + cfg.kq * (consts.q_nominal - q) - cfg.dq * qdot
     limit = consts.torque_limit

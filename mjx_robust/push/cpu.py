@@ -31,16 +31,19 @@ class CpuSettings:
     iterations: int | None = 100
     ls_iterations: int | None = 50
     tolerance: float | None = None  # None: MuJoCo's default (1e-8)
+    solver: str | None = "newton"  # MuJoCo's default solver
+    jacobian: str | None = "auto"
 
     @classmethod
     def like_mjx(cls) -> "CpuSettings":
-        """The MJX settings (same timestep, iterations and tolerance as the scene)."""
-        return cls(timestep=None, iterations=None, ls_iterations=None, tolerance=None)
+        """The MJX settings (the scene's timestep, solver, iterations and tolerance)."""
+        return cls(timestep=None, iterations=None, ls_iterations=None, tolerance=None, solver=None, jacobian=None)
 
 
 def cpu_model(episode: PushEpisode, obj: ObjectParams, settings: CpuSettings) -> mujoco.MjModel:
     return episode.scene.cpu_model(obj, timestep=settings.timestep, iterations=settings.iterations,
-                                   ls_iterations=settings.ls_iterations, tolerance=settings.tolerance)
+                                   ls_iterations=settings.ls_iterations, tolerance=settings.tolerance,
+                                   solver=settings.solver, jacobian=settings.jacobian)
 
 
 @dataclasses.dataclass

@@ -28,6 +28,7 @@ FAILURE_LEVEL = 1.0
 DEFAULT_PARAMS: dict[str, Any] = {
     # MJX physics (rollouts and gradients)
     "timestep": 0.01,  # s
+    "solver": "newton",  # cg | newton (see mjx_robust.push.scene.SceneConfig)
     "solver_iterations": 5,
     "ls_iterations": 8,
     # episode phases (s)
@@ -92,7 +93,7 @@ def make_push(params: Mapping[str, Any]) -> PushSetup:
     unknown = set(p) - set(DEFAULT_PARAMS)
     if unknown:
         raise ConfigError(f"push-franka: unknown parameters {sorted(unknown)}")
-    scene_cfg = SceneConfig(timestep=float(p["timestep"]), iterations=int(p["solver_iterations"]), ls_iterations=int(p["ls_iterations"]))
+    scene_cfg = SceneConfig(timestep=float(p["timestep"]), solver=str(p["solver"]), iterations=int(p["solver_iterations"]), ls_iterations=int(p["ls_iterations"]))
     try:
         controller = ControllerConfig(t_descend=float(p["t_descend"]), t_push=float(p["t_push"]), t_coast=float(p["t_coast"]))
     except ConfigError as exc:

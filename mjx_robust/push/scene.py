@@ -51,10 +51,17 @@ _OBJ = "push_bottle/"
 class SceneConfig:
     """Geometry and physics options of the scene (plain data; SI units)."""
 
-    # physics used by MJX (rollouts, gradients)
+    # physics used by MJX (rollouts, gradients): Newton, 5 iterations and 8 line-search
+    # iterations (the brief's measurement: the same gradients as 100/50), and a sparse inertia
+    # factorisation, which MJX does in plain JAX rather than with LAPACK (batched LAPACK kernels
+    # of XLA:CPU deadlocked on 2 cores, see mjx_robust.push). The conjugate-gradient solver is
+    # not usable for gradients: its line search takes norms and square roots of vectors that
+    # vanish at convergence, and the forward-mode tangents came out NaN.
     timestep: float = 0.01  # s
-    iterations: int = 5  # constraint-solver iterations (5/8 gave the same gradients as 100/50)
+    solver: str = "newton"  # newton | cg
+    iterations: int = 5  # constraint-solver iterations
     ls_iterations: int = 8  # line-search iterations
+    jacobian: str = "sparse"  # sparse | dense (inertia factorisation)
     # geometry
     tip_x: float = 0.6  # m, pusher tip's x at the pre-push configuration
     tip_z: float = 0.1  # m, pusher tip's height at the pre-push configuration
@@ -62,12 +69,20 @@ class SceneConfig:
     gap: float = 0.01  # m, free space between the pusher's surface and the object's near side
     pusher_radius: float = 0.012  # m (the capsule in franka_like_arm.xml)
     pusher_friction: float = 0.3  # pusher-object friction (fixed)
+    # m: the object starts this far into the table. MJX's plane-convex collider looks for its
+    # contact manifold among vertices with positive penetration; with the base exactly on the
+    # plane it finds one point instead of four, and the object drops and rocks on the first step.
+    initial_penetration: float = 2e-4
     torsional_friction: float = 0.005  # object-table, m
     rolling_friction: float = 0.0001  # object-table, m
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.timestep) and 0 < self.timestep <= 0.02):
             raise ConfigError(f"push scene: timestep must be in (0, 0.02] s; got {self.timestep}")
+        if self.solver not in ("cg", "newton"):
+            raise ConfigError(f"push scene: solver must be cg or newton; got {self.solver!r}")
+        if self.jacobian not in ("sparse", "dense"):
+            raise ConfigError(f"push scene: jacobian must be sparse or dense; got {self.jacobian!r}")
         for name in ("iterations", "ls_iterations"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"push scene: {name} must be >= 1; got {getattr(self, name)}")
@@ -112,6 +127,8 @@ def build_mjcf(config: SceneConfig, *, timestep: float | None = None, iterations
     root.option.ls_iterations = config.ls_iterations if ls_iterations is None else ls_iterations
     root.option.integrator = "Euler"
     root.option.cone = "pyramidal"
+    root.option.solver = {"cg": "CG", "newton": "Newton"}[config.solver]
+    root.option.jacobian = config.jacobian
     root.visual.get_children("global").offwidth = 640
 
     table = mjcf.from_path(str(model_path("push_table.xml")))
@@ -241,9 +258,10 @@ class PushScene:
         return rot.T @ (scale[:, None] * rot)
 
     def object_qpos(self, obj: ObjectParams):
-        """Free-joint position of the object standing on the table, near side at ``object_face_x``."""
+        """Free-joint position of the object standing on the table (``initial_penetration`` deep), near side at ``object_face_x``."""
         xp = jnp if isinstance(obj.h, jax.Array) else np
-        return xp.stack([self.object_face_x + obj.r, xp.zeros_like(obj.h), obj.h / 2, xp.ones_like(obj.h), xp.zeros_like(obj.h), xp.zeros_like(obj.h), xp.zeros_like(obj.h)])
+        z = obj.h / 2 - self.config.initial_penetration
+        return xp.stack([self.object_face_x + obj.r, xp.zeros_like(obj.h), z, xp.ones_like(obj.h), xp.zeros_like(obj.h), xp.zeros_like(obj.h), xp.zeros_like(obj.h)])
 
     def object_model(self, obj: ObjectParams, model=None):
         """The MJX model with one object's parameters (traceable; use under ``vmap``)."""
@@ -273,7 +291,8 @@ class PushScene:
         )
 
     def cpu_model(self, obj: ObjectParams, *, timestep: float | None = None, iterations: int | None = None,
-                  ls_iterations: int | None = None, tolerance: float | None = None) -> mujoco.MjModel:
+                  ls_iterations: int | None = None, tolerance: float | None = None, solver: str | None = None,
+                  jacobian: str | None = None) -> mujoco.MjModel:
         """A CPU MuJoCo model of the scene with one object (recompiled, mesh scaled)."""
         obj = ObjectParams(*(float(v) for v in self.clip_object(ObjectParams(*(jnp.asarray(v, jnp.float32) for v in obj)))))
         spec = mujoco.MjSpec.from_string(self.xml, self.assets)
@@ -285,6 +304,11 @@ class PushScene:
             spec.option.ls_iterations = ls_iterations
         if tolerance is not None:
             spec.option.tolerance = tolerance
+        if solver is not None:
+            spec.option.solver = {"cg": mujoco.mjtSolver.mjSOL_CG, "newton": mujoco.mjtSolver.mjSOL_NEWTON}[solver]
+        if jacobian is not None:
+            spec.option.jacobian = {"sparse": mujoco.mjtJacobian.mjJAC_SPARSE, "dense": mujoco.mjtJacobian.mjJAC_DENSE,
+                                    "auto": mujoco.mjtJacobian.mjJAC_AUTO}[jacobian]
         spec.mesh(_OBJ + "unit_prism").scale = [obj.r, obj.r, obj.h]
         body = spec.body(_OBJ + "bottle")
         body.mass = obj.m

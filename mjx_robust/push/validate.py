@@ -125,7 +125,7 @@ def _deg(tilt: np.ndarray) -> np.ndarray:
 
 def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: int, settings: CpuSettings | None = None) -> dict[str, Any]:
     p = setup.params
-    settings = settings or CpuSettings(timestep=float(p["cpu_timestep"]), iterations=int(p["cpu_iterations"]), ls_iterations=int(p["cpu_ls_iterations"]))
+    settings = settings or CpuSettings(timestep=float(p["cpu_timestep"]), iterations=int(p["cpu_iterations"]), ls_iterations=int(p["cpu_ls_iterations"]), solver="newton", jacobian="auto")
     key = jax.random.fold_in(jax.random.key(seed), VALIDATION_KEY_SALT)
     ys = sample_objects(setup, key, n)
     names = list(designs)
@@ -138,10 +138,12 @@ def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: in
     t_cpu = time.perf_counter() - t0
     report: dict[str, Any] = {
         "samples": int(n),
-        "cpu_settings": {"timestep": settings.timestep, "iterations": settings.iterations, "ls_iterations": settings.ls_iterations,
+        "cpu_settings": {"timestep": settings.timestep, "solver": settings.solver, "iterations": settings.iterations,
+                         "ls_iterations": settings.ls_iterations, "jacobian": settings.jacobian,
                          "tolerance": settings.tolerance if settings.tolerance is not None else "mujoco default (1e-8)", "integrator": "Euler"},
-        "mjx_settings": {"timestep": setup.episode.timestep, "iterations": int(setup.scene.mj_model.opt.iterations),
-                         "ls_iterations": int(setup.scene.mj_model.opt.ls_iterations)},
+        "mjx_settings": {"timestep": setup.episode.timestep, "solver": setup.scene.config.solver, "iterations": int(setup.scene.mj_model.opt.iterations),
+                         "ls_iterations": int(setup.scene.mj_model.opt.ls_iterations), "jacobian": setup.scene.config.jacobian,
+                         "tolerance": float(setup.scene.mj_model.opt.tolerance)},
         "failure": {"clear_distance_m": setup.episode.task.clear_distance, "tip_angle_deg": setup.episode.task.tip_angle_deg},
         "mjx_seconds": t_mjx,
         "cpu_seconds": t_cpu,
