@@ -18,12 +18,7 @@ from typing import Any, Sequence
 
 from mjx_robust.errors import MjxRobustError
 
-__all__ = ["main", "XLA_CPU_WORKAROUND"]
-
-#: XLA CPU's YNNPACK reduce fusions deadlocked formation rounds intermittently with
-#: jaxlib 0.10.2 on CPU (5 of 8 tries; 0 of 6 with this flag). The command line turns
-#: them off unless XLA_FLAGS already says otherwise; it is a CPU-only flag.
-XLA_CPU_WORKAROUND = "--xla_cpu_experimental_ynn_fusion_type="
+__all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -210,16 +205,10 @@ def _maybe_distributed(args) -> None:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
 
 
-def _xla_cpu_workaround() -> None:
-    import os
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    if XLA_CPU_WORKAROUND.split("=")[0] not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + XLA_CPU_WORKAROUND).strip()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    _xla_cpu_workaround()  # before JAX starts its backend (no effect if it already has)
+    from mjx_robust import xla_cpu
+
+    xla_cpu.apply()  # CPU work-arounds, before JAX starts its backend (see mjx_robust/xla_cpu.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

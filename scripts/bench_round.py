@@ -24,6 +24,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mjx_robust import xla_cpu  # noqa: E402
+
+xla_cpu.apply()  # CPU work-arounds before JAX starts (mjx_robust/xla_cpu.py)
+
 import jax  # noqa: E402
 
 import mjx_robust as mr  # noqa: E402

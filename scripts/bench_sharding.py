@@ -82,7 +82,9 @@ def main(argv=None):
         flags = env.get("XLA_FLAGS", "")
         if args.platform == "cpu":
             env["JAX_PLATFORMS"] = "cpu"
-            env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n} --xla_cpu_experimental_ynn_fusion_type=".strip()
+            from mjx_robust.xla_cpu import cpu_xla_flags
+
+            env["XLA_FLAGS"] = cpu_xla_flags(f"{flags} --xla_force_host_platform_device_count={n}")
         spec = {"devices": n, "scenario": args.scenario, "overrides": overrides, "samples": args.samples,
                 "chains": args.chains, "repeats": args.repeats}
         proc = subprocess.run([sys.executable, "-c", WORKER, json.dumps(spec)], env=env, capture_output=True, text=True,

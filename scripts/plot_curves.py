@@ -21,6 +21,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mjx_robust import xla_cpu  # noqa: E402
+
+xla_cpu.apply()  # CPU work-arounds before JAX starts (mjx_robust/xla_cpu.py)
+
 from mjx_robust import results as io  # noqa: E402
 
 COLOURS = {"mala": "tab:orange", "rmh": "tab:blue", "gd": "tab:green", "dr": "tab:gray"}

@@ -22,6 +22,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mjx_robust import xla_cpu  # noqa: E402
+
+xla_cpu.apply()  # CPU work-arounds before JAX starts (mjx_robust/xla_cpu.py)
+
 from mjx_robust import results as io  # noqa: E402
 from mjx_robust.errors import MjxRobustError  # noqa: E402
 from mjx_robust.runner import RunFolder, device_info, run_scenario, stress_test_run  # noqa: E402

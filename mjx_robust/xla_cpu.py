@@ -1,0 +1,38 @@
+"""XLA flags for the CPU back end (jaxlib 0.10.x), applied by the CLI and the tests.
+
+Measured on the 2-core development machine with jaxlib 0.10.2:
+
+* ``--xla_cpu_use_fusion_emitters=false``: XLA's new CPU fusion emitters turned MJX's
+  kinematics into code about a thousand times slower (1.5 s against 0.4 ms for one
+  ``mjx.kinematics`` of the push scene's arm).
+* ``--xla_cpu_experimental_ynn_fusion_type=``: YNNPACK reduce fusions deadlocked formation
+  rounds intermittently (5 of 8 tries; 0 of 6 with them off; cf. jax-ml/jax#39257).
+* ``--xla_cpu_multi_thread_eigen=false``: a precaution against a second CPU hang seen in
+  batched gradient episodes of the push scene (two pool threads waiting on each other in
+  batched LAPACK solves).
+
+They only touch the CPU back end; GPUs are unaffected. Flags must be in ``XLA_FLAGS``
+before JAX creates its CPU client, so :func:`apply` is called first thing by
+``mjx-robust`` (and by ``tests/conftest.py``); library users running on CPU can call it
+before their first JAX computation. It never overrides a flag already set.
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["CPU_XLA_FLAGS", "cpu_xla_flags", "apply"]
+
+CPU_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_cpu_experimental_ynn_fusion_type= --xla_cpu_multi_thread_eigen=false"
+
+
+def cpu_xla_flags(existing: str | None = None) -> str:
+    """``existing`` XLA flags plus those of :data:`CPU_XLA_FLAGS` that it does not set itself."""
+    existing = (existing or "").strip()
+    extra = [f for f in CPU_XLA_FLAGS.split() if f.split("=")[0] not in existing]
+    return " ".join([existing, *extra]).strip()
+
+
+def apply() -> None:
+    """Add the flags to ``os.environ['XLA_FLAGS']`` (no effect once JAX's CPU client exists)."""
+    os.environ["XLA_FLAGS"] = cpu_xla_flags(os.environ.get("XLA_FLAGS"))
