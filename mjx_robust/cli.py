@@ -4,6 +4,7 @@
     mjx-robust run SCENARIO --method M --seed S --out DIR [--set key=value ...] [--resume]
     mjx-robust stress-test DIR [--samples N]
     mjx-robust validate DIR --backend cpu --samples N
+    mjx-robust record DIR
 
 Errors the user can fix (bad names, keys, values, folders) end with exit code 2
 and one line on stderr, never a traceback.
@@ -120,6 +121,13 @@ def _cmd_validate(args) -> int:
     return 0
 
 
+def _cmd_record(args) -> int:
+    from mjx_robust.runner import record_run
+
+    print(f"wrote {record_run(args.run_dir)}")
+    return 0
+
+
 class _progress_bar:
     """Rounds with the current test cost (rich), on stderr."""
 
@@ -178,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_st.add_argument("--devices", default="all", help="'all' (default) or a number of devices to split the samples over")
     _add_distributed(p_st)
     p_st.set_defaults(func=_cmd_stress)
+
+    p_rec = sub.add_parser("record", help="(re)write the rerun recording of a finished run (e.g. one run with --no-record)")
+    p_rec.add_argument("run_dir")
+    p_rec.set_defaults(func=_cmd_record)
 
     p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
     p_val.add_argument("run_dir")

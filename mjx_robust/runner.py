@@ -26,7 +26,7 @@ from mjx_robust.scenarios import Scenario, load
 from mjx_robust.scenarios.base import Artifacts
 from mjx_robust.stress import stress_test
 
-__all__ = ["run_scenario", "stress_test_run", "validate_run", "load_run", "load_artifacts", "versions", "device_info", "RunFolder"]
+__all__ = ["run_scenario", "stress_test_run", "validate_run", "record_run", "load_run", "load_artifacts", "versions", "device_info", "RunFolder"]
 
 STRESS_KEY_SALT = 0x57E55  # the stress test's samples come from fold_in(key(seed), salt)
 BEFORE_KEY_SALT = 0xBEF0  # the "before repair" prediction's key
@@ -380,3 +380,16 @@ def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int 
     if _is_writer():
         io.write_json(RunFolder(path).validation, report)
     return io.jsonable(report)
+
+
+def record_run(path: str | os.PathLike) -> Path:
+    """(Re)write ``failures.rrd`` of a finished run (e.g. one run elsewhere with ``--no-record``)."""
+    from mjx_robust.recording import recording
+
+    summary, scenario, pops = load_run(path)
+    artifacts = load_artifacts(scenario, {**summary, "_folder": str(path)}, pops)
+    folder = RunFolder(path)
+    if _is_writer():
+        with recording(folder.recording, application_id="mjx_robust"):
+            scenario.record(artifacts)
+    return folder.recording

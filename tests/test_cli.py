@@ -52,6 +52,14 @@ def test_every_method_runs_and_writes_results(tmp_path, method, capsys):
     assert lo <= report["failure_rate"] <= hi
 
 
+def test_record_rewrites_the_recording_of_a_run_made_without_one(tmp_path, capsys):
+    out = tmp_path / "norec"
+    assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", "--no-record", *SMOKE]) == 0
+    assert not (out / "failures.rrd").exists()
+    assert main(["record", str(out)]) == 0
+    assert "/curves/test_cost_mean" in entity_paths(out / "failures.rrd")
+
+
 def test_console_script_run_then_stress_test(tmp_path):
     out = tmp_path / "run"
     rc, stdout, stderr = cli("run", "toy-gaussian", "--method", "mala", "--seed", "0", "--out", str(out), *SMOKE)
