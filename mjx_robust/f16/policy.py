@@ -50,7 +50,9 @@ N_OUTPUTS = 4
 
 class PolicyConfig(NamedTuple):
     hidden: int = 32
-    prior_box: float = 10.0  # B: every normalised design parameter is uniform on [-B, B]
+    prior_box: float = 10.0  # B: every design parameter is uniform on [-B, B]
+    weight_gain: float = 0.1  # g: a layer's real weight or bias is theta * g / sqrt(fan_in)
+    wall_sharpness: float = 50.0  # SmoothUniform wall steepness, in units of 1 / box width
     threshold_low_ft: float = 0.0
     threshold_high_ft: float = 2000.0
     switch_width_ft: float = 50.0  # width of the sigmoid gate
@@ -62,6 +64,10 @@ class PolicyConfig(NamedTuple):
     def check(self) -> None:
         if not self.prior_box > 0:
             raise ConfigError(f"f16: prior_box must be > 0; got {self.prior_box}")
+        if not self.weight_gain > 0:
+            raise ConfigError(f"f16: weight_gain must be > 0; got {self.weight_gain}")
+        if not self.wall_sharpness > 0:
+            raise ConfigError(f"f16: wall_sharpness must be > 0; got {self.wall_sharpness}")
         if self.hidden < 1:
             raise ConfigError(f"f16: hidden must be >= 1; got {self.hidden}")
         if not self.threshold_high_ft > self.threshold_low_ft:
@@ -91,7 +97,13 @@ def design_prior(cfg: PolicyConfig) -> priors.Joint:
     """Smooth uniform on ``[-B, B]`` for every normalised design parameter."""
     cfg.check()
     b = cfg.prior_box
-    return priors.Joint({name: priors.SmoothUniform(-b, b, shape=shape) for name, shape in cfg.shapes().items()})
+    k = cfg.wall_sharpness
+    return priors.Joint({name: priors.SmoothUniform(-b, b, shape=shape, sharpness=k) for name, shape in cfg.shapes().items()})
+
+
+def weight_unit(cfg: PolicyConfig, fan_in: int) -> float:
+    """Real weight (or bias) per unit of design parameter in a layer with ``fan_in`` inputs."""
+    return cfg.weight_gain / math.sqrt(fan_in)
 
 
 def threshold_ft(design: Mapping[str, Any], cfg: PolicyConfig):
@@ -132,18 +144,17 @@ def features(x, mode):
     )
 
 
-def _layer(z, w, b, box):
-    scale = 1.0 / (box * math.sqrt(w.shape[0]))
+def _layer(z, w, b, cfg):
+    scale = weight_unit(cfg, w.shape[0])
     return z @ (w * scale) + b * scale
 
 
 def residual_reference(design: Mapping[str, Any], x, mode, cfg: PolicyConfig):
     """The gated residual added to the GCAS reference ``(Nz, ps, Ny+r, throttle)``."""
     z = features(x, mode)
-    box = cfg.prior_box
-    z = jnp.tanh(_layer(z, design["w1"], design["b1"], box))
-    z = jnp.tanh(_layer(z, design["w2"], design["b2"], box))
-    out = jnp.tanh(_layer(z, design["w3"], design["b3"], box))
+    z = jnp.tanh(_layer(z, design["w1"], design["b1"], cfg))
+    z = jnp.tanh(_layer(z, design["w2"], design["b2"], cfg))
+    out = jnp.tanh(_layer(z, design["w3"], design["b3"], cfg))
     scales = jnp.asarray([cfg.scale_nz, cfg.scale_ps, cfg.scale_ny_r, cfg.scale_throttle], dtype=out.dtype)
     return gate(design, x[IDX["h"]], cfg) * out * scales
 

@@ -100,6 +100,8 @@ def solve_spd(xp: Any, a, b):
     so a batch of them never reaches XLA:CPU's threaded batched LAPACK kernels (see
     :mod:`mjx_robust.push`), and the same code runs under NumPy.
     """
+    if xp is np:  # NumPy: LAPACK is fine (and faster than the unrolled loops)
+        return np.linalg.solve(a, b)
     n = a.shape[0]
     low = [[None] * n for _ in range(n)]
     for j in range(n):

@@ -48,7 +48,9 @@ PARAMS: dict[str, Any] = {
     "softmin_temperature_ft": 1.0,  # ft, temperature of the log-sum-exp minimum of the altitude
     "remat": True,  # recompute steps in the backward pass (bounded memory)
     "hidden": 32,  # units in each of the two hidden layers
-    "prior_box": 10.0,  # every normalised design parameter ~ U(-B, B) (see mjx_robust.f16.policy)
+    "prior_box": 10.0,  # every design parameter ~ U(-B, B) (see mjx_robust.f16.policy)
+    "weight_gain": 0.1,  # real weight = parameter * gain / sqrt(fan_in) (see mjx_robust.f16.policy)
+    "wall_sharpness": 50.0,  # steepness of the prior box's walls, in 1 / box width
     "threshold_low_ft": 0.0,  # range of the residual's altitude threshold
     "threshold_high_ft": 2000.0,
     "switch_width_ft": 50.0,  # width of the sigmoid gate on the threshold
@@ -76,6 +78,8 @@ def settings(params: Mapping[str, Any]):
     pol = policy_mod.PolicyConfig(
         hidden=int(params["hidden"]),
         prior_box=float(params["prior_box"]),
+        weight_gain=float(params["weight_gain"]),
+        wall_sharpness=float(params["wall_sharpness"]),
         threshold_low_ft=float(params["threshold_low_ft"]),
         threshold_high_ft=float(params["threshold_high_ft"]),
         switch_width_ft=float(params["switch_width_ft"]),
