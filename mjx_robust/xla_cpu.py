@@ -15,6 +15,10 @@ They only touch the CPU back end; GPUs are unaffected. Flags must be in ``XLA_FL
 before JAX creates its CPU client, so :func:`apply` is called first thing by
 ``mjx-robust`` (and by ``tests/conftest.py``); library users running on CPU can call it
 before their first JAX computation. It never overrides a flag already set.
+
+``MJX_ROBUST_XLA_CPU_FLAGS``, when set (even to an empty string), replaces the list: a
+jaxlib whose XLA does not know one of these flags aborts at start-up, so a different
+jaxlib (e.g. the GPU machine's) can be given the subset it accepts.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ CPU_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_cpu_experimental_ynn_
 def cpu_xla_flags(existing: str | None = None) -> str:
     """``existing`` XLA flags plus those of :data:`CPU_XLA_FLAGS` that it does not set itself."""
     existing = (existing or "").strip()
-    extra = [f for f in CPU_XLA_FLAGS.split() if f.split("=")[0] not in existing]
+    wanted = os.environ.get("MJX_ROBUST_XLA_CPU_FLAGS", CPU_XLA_FLAGS)
+    extra = [f for f in wanted.split() if f.split("=")[0] not in existing]
     return " ".join([existing, *extra]).strip()
 
 
