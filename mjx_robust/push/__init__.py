@@ -37,12 +37,6 @@ from __future__ import annotations
 
 __all__ = ["CPU_XLA_FLAGS", "cpu_xla_flags"]
 
-#: XLA flags for CPU runs of MJX (see the module docstring).
-CPU_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_cpu_experimental_ynn_fusion_type= --xla_cpu_multi_thread_eigen=false"
-
-
-def cpu_xla_flags(existing: str | None = None) -> str:
-    """``existing`` XLA flags plus those of :data:`CPU_XLA_FLAGS` that it does not set itself."""
-    existing = (existing or "").strip()
-    extra = [f for f in CPU_XLA_FLAGS.split() if f.split("=")[0] not in existing]
-    return " ".join([existing, *extra]).strip()
+# One list of XLA:CPU work-arounds for the whole package (it honours MJX_ROBUST_XLA_CPU_FLAGS, the
+# subset a different jaxlib accepts); re-exported here for the scripts and tests that import it.
+from mjx_robust.xla_cpu import CPU_XLA_FLAGS, cpu_xla_flags  # noqa: E402

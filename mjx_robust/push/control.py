@@ -154,8 +154,8 @@ def control_law(xp: Any, t, z_push, force, tip_pos, tip_rot, jacp, jacr, mass, q
     err = 0.5 * (xp.cross(tip_rot[:, 0], target[:, 0]) + xp.cross(tip_rot[:, 1], target[:, 1]) + xp.cross(tip_rot[:, 2], target[:, 2]))
     alpha = cfg.kr * err - cfg.dr * w
     jac = xp.concatenate([jacp, jacr], axis=0)  # (6, 7)
-    minv_jt = xp.linalg.solve(mass, jac.T)  # (7, 6)
-    lam = xp.linalg.inv(jac @ minv_jt + 1e-6 * xp.eye(6))
+    minv_jt = solve_spd(xp, mass, jac.T)  # (7, 6); no LAPACK under JAX (see solve_spd)
+    lam = solve_spd(xp, jac @ minv_jt + 1e-6 * xp.eye(6), xp.eye(6))  # (J M^-1 J^T)^-1
     accel = xp.concatenate([xp.stack([ax, ay, az]), alpha])
     room = smoothstep(xp, (x_end - tip_pos[0]) / 0.03)  # 1 until 3 cm before the end of travel
     fx = push * (room * force - cfg.push_damping * v[0])
