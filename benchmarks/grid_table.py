@@ -10,8 +10,8 @@ observed (max over the stress samples), P(observed worse than predicted), the
 design's generation cost at the prior's mode of the line states (``y = mu``: every
 line at ``sigmoid(mu)`` of its admittance; ``cost_unit`` $/h, 1e4 $/h by default) and
 its total constraint violation there (p.u.), the stress-test failure rate, and the
-final test cost. ``--finite-max`` recomputes the stress costs to report the worst
-finite cost next to the number of samples without a power-flow solution.
+final test cost. ``--finite-max`` recomputes the stress costs of the runs with samples that have no
+power-flow solution, to report the worst finite cost next to their number.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def main(argv=None):
             worst = stress["observed"]["max"]
             worst = float("inf") if worst is None else float(worst)  # JSON null = a non-finite cost (no power-flow solution)
             finite_worst = worst
-            if args.finite_max:
+            if args.finite_max and stress["nonfinite"] > 0:  # else the max is already finite
                 key = jax.random.fold_in(jax.random.key(int(stress["stress_seed"])), STRESS_KEY_SALT)
                 costs = stress_costs(scenario.problem, design, key, int(stress["samples"]))
                 finite_worst = float(np.max(costs[np.isfinite(costs)]))
@@ -67,7 +67,7 @@ def main(argv=None):
                 {
                     "method": method,
                     "seed": summary["seed"],
-                    "predicted_worst": stress["predicted"]["max"],
+                    "predicted_worst": float("inf") if stress["predicted"]["max"] is None else stress["predicted"]["max"],  # null: a predicted failure without a power-flow solution
                     "observed_worst": worst,
                     "observed_worst_finite": finite_worst,
                     "p_observed_worse": stress["p_worse_than_predicted"],
@@ -76,6 +76,7 @@ def main(argv=None):
                     "failure_rate": stress["failure_rate"],
                     "nonfinite": stress["nonfinite"],
                     "observed_mean": stress["observed"]["mean"],
+                    "observed_q99": stress["observed"]["q99"],
                     "test_cost_final": summary["final"]["test_cost_mean"],
                     "wall_time_s": summary["wall_time_s"],
                     "stress_samples": stress["samples"],
@@ -85,7 +86,7 @@ def main(argv=None):
     if not rows:
         print(f"no finished, stress-tested runs under {args.runs}/{args.scenario}", file=sys.stderr)
         return 1
-    keys = ["predicted_worst", "observed_worst_finite", "nonfinite", "p_observed_worse", "generation_cost", "mode_violation_pu", "failure_rate", "test_cost_final", "wall_time_s"]
+    keys = ["predicted_worst", "observed_q99", "observed_worst_finite", "nonfinite", "p_observed_worse", "generation_cost", "mode_violation_pu", "failure_rate", "test_cost_final", "wall_time_s"]
     lines = [
         f"| method | seeds | {' | '.join(keys)} |",
         "|---|---|" + "---|" * len(keys),
