@@ -1,70 +1,87 @@
 #!/usr/bin/env bash
-# push-franka on the GPU machine, in one call (about 8 minutes):
-#   1. scripts/bench_push.py: batched MJX throughput, forward and with gradients, and CPU MuJoCo;
-#   2. mjx-robust run push-franka --method mala at the paper's K=10, M=10, n=10;
-#   3. the same with --method dr; 4. rmh if time is left;
-#   then tars the run folders into $OUT/push_runs.tar.gz (validate them later on CPU with
-#   `mjx-robust validate RUN --backend cpu --samples 1000`).
+# push-franka's part of the one GPU call, bounded by timeouts totalling PUSH_S (default 290 s):
+#   1. mjx-robust run push-franka --method mala at the paper's K=10, M=10, n=10, --no-record;
+#   2. the same with --method dr;
+#   3. scripts/bench_push.py: batched MJX steps/s, forward and with gradients, batch 1..4096,
+#      and CPU MuJoCo on the same scene (whatever fits in the time left; the JSON is rewritten
+#      after every measurement, so a timeout keeps what was measured).
+# The runs come first: they are what `mjx-robust validate` (on CPU, afterwards) needs. Everything
+# lands in $OUT: push_runs.tar.gz (run folders, finished or checkpointed), bench_push_gpu.json,
+# gpu_push.log.
 #
-#   OUT=/some/dir bash scripts/gpu_push.sh          # on the GPU machine
-#   SMOKE=1 OUT=/tmp/x bash scripts/gpu_push.sh     # tiny version, for testing the script on CPU
+#   . scripts/gpu_env.sh && bash scripts/gpu_push.sh        # on the GPU machine (gpu_all.sh does this)
+#   SMOKE=1 OUT=/tmp/x bash scripts/gpu_push.sh             # tiny version, to test the script on CPU
 #
-# Environment: Python 3.12 with jax (CUDA) and this package's dependencies; without internet,
-# missing packages are installed from the wheels in .whl/ (pip --no-index --find-links .whl).
-# Knobs: TOTAL_S (overall budget, default 480 s), BENCH_S (bench budget, default 110 s).
+# Afterwards, on the development machine:
+#   tar xzf push_runs.tar.gz -C runs   # -> runs/push-franka-gpu/{mala,dr}-s0
+#   mjx-robust validate runs/push-franka-gpu/mala-s0 --backend cpu --samples 1000
+#   mjx-robust record runs/push-franka-gpu/mala-s0
+#
+# Knobs (seconds): PUSH_S (total), MALA_S, DR_S (each run's timeout, SIGINT then SIGKILL 10 s
+# later; the CLI checkpoints every round, so a stopped run can be resumed with --resume).
+# BEFORE_ROUNDS (default 0 on the GPU, to save one more compile and 10 predict-only rounds:
+# the "before repair" failures are then the prior samples the run started from; validation
+# replays the initial design on fresh objects either way).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/push_gpu_out}
 mkdir -p "$OUT"
-LOG="$OUT/gpu_push.log"
-exec > >(tee -a "$LOG") 2>&1
-export RERUN_ANALYTICS=0
+exec > >(tee -a "$OUT/gpu_push.log") 2>&1
+export RERUN_ANALYTICS=0 PYTHONUNBUFFERED=1
 T0=$(date +%s)
-TOTAL_S=${TOTAL_S:-480}
-BENCH_S=${BENCH_S:-110}
-elapsed() { echo $(( $(date +%s) - T0 )); }
-left() { echo $(( TOTAL_S - $(elapsed) )); }
+PUSH_S=${PUSH_S:-290}
+left() { echo $(( PUSH_S - ($(date +%s) - T0) )); }
+say() { echo "[gpu_push $(( $(date +%s) - T0 )) s] $*"; }
+PY=${PYTHON:-python3}
+CLI="$PY -m mjx_robust.cli"
+R=${PUSH_RUNS:-/tmp/push_runs}
+mkdir -p "$R"
 
-PY=${PYTHON:-python}
-if ! $PY -c "import mjx_robust, mujoco.mjx, dm_control, mink, rerun, blackjax" 2>/dev/null; then
-  echo "[gpu_push] installing from .whl/"
-  $PY -m pip install -q --no-index --find-links .whl -e . || echo "[gpu_push] pip install failed"
+if [ "${SMOKE:-0}" = "1" ]; then  # seconds on 2 CPU cores, to check the plumbing
+  TINY=(--set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
+  RUN_SETS=("${TINY[@]}" --set rounds=2 --set substeps=2 --set n_designs=2 --set n_failures=2 --set test_samples=4 --set before_rounds=1)
+  BENCH_ARGS=("${TINY[@]}" --sizes 1,2 --grad-sizes 2 --modes forward,grad_all --repeats 1 --cpu-episodes 2)
+  MALA_S=${MALA_S:-150}; DR_S=${DR_S:-90}
+else  # the paper's K=10, M=10, n=10 (the scenario's defaults)
+  RUN_SETS=(--set before_rounds=${BEFORE_ROUNDS:-0})
+  BENCH_ARGS=(--sizes 1,16,256,1024,4096 --grad-sizes 1,64,4096 --modes forward,grad_design,grad_all --repeats 2 --cpu-episodes 5)
+  MALA_S=${MALA_S:-130}; DR_S=${DR_S:-80}
 fi
-# XLA:CPU work-arounds for jaxlib 0.10.x (see mjx_robust/push/__init__.py); they only touch the CPU backend
-export XLA_FLAGS="$($PY -c 'import os; from mjx_robust.push import cpu_xla_flags; print(cpu_xla_flags(os.environ.get("XLA_FLAGS")))')"
-$PY -c "import jax; print('[gpu_push] jax', jax.__version__, jax.devices())"
-
-RUNS=runs/push-gpu
-mkdir -p "$RUNS"
-if [ "${SMOKE:-0}" = "1" ]; then
-  BENCH_ARGS=(--sizes 1,2 --repeats 1 --cpu-episodes 2 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
-  RUN_SETS=(--set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0 --set rounds=2 --set substeps=2
-            --set n_designs=2 --set n_failures=2 --set test_samples=4 --set before_rounds=1 --set record_episodes=1)
-  BENCH_S=60
-else
-  BENCH_ARGS=(--sizes 1,16,256,4096 --repeats 3 --cpu-episodes 10)
-  RUN_SETS=()
+# A jaxlib whose XLA does not know one of mjx_robust/xla_cpu.py's CPU flags aborts at start-up
+# (the GPU machine's may be newer): keep the ones this one accepts (as scripts/gpu_batch.sh).
+if [ -z "${MJX_ROBUST_XLA_CPU_FLAGS+set}" ]; then
+  ok=""
+  for f in $($PY -c "from mjx_robust.xla_cpu import CPU_XLA_FLAGS; print(CPU_XLA_FLAGS)"); do
+    XLA_FLAGS="$f" JAX_PLATFORMS=cpu $PY -c "import jax.numpy as j; j.ones(2).sum().block_until_ready()" >/dev/null 2>&1 \
+      && ok="$ok $f" || say "XLA flag not accepted here: $f"
+  done
+  export MJX_ROBUST_XLA_CPU_FLAGS="$ok"
 fi
+say "jax: $($PY -c 'import jax; print(jax.__version__, jax.devices())' 2>&1 | tail -1)"
 
-echo "[gpu_push] 1/4 bench ($(elapsed) s)"
-timeout $(( BENCH_S + 60 )) $PY scripts/bench_push.py "${BENCH_ARGS[@]}" --budget-s "$BENCH_S" --out "$OUT" \
-  || echo "[gpu_push] bench stopped (exit $?)"
-
-run_method() {  # method, minimum seconds left to start it
-  local method=$1 need=$2
-  if [ "$(left)" -lt "$need" ]; then echo "[gpu_push] skipping $method: $(left) s left"; return; fi
-  echo "[gpu_push] run $method ($(elapsed) s, $(left) s left)"
-  timeout "$(left)" mjx-robust run push-franka --method "$method" --seed 0 --out "$RUNS/$method-s0" --quiet "${RUN_SETS[@]}" \
-    || echo "[gpu_push] $method stopped (exit $?)"
-  [ -f "$RUNS/$method-s0/summary.json" ] && $PY - "$RUNS/$method-s0/summary.json" <<'EOF'
-import json, sys
-s = json.load(open(sys.argv[1]))
-print("[gpu_push]", s["method"], "test cost", s["final"], "wall", round(s["wall_time_s"], 1), "s on", s["device"]["kind"])
-EOF
+run_push() {  # method, timeout (s)
+  local method=$1 limit=$2
+  [ "$(left)" -lt "$limit" ] && limit=$(left)
+  if [ "$limit" -lt 30 ]; then say "skip $method: $(left) s left"; return; fi
+  say "run $method (timeout $limit s)"
+  timeout -k 10 -s INT "$limit" $CLI run push-franka --method "$method" --seed 0 --out "$R/push-franka-gpu/$method-s0" \
+    --resume --quiet --no-record "${RUN_SETS[@]}" || say "$method stopped (exit $?)"
+  local s="$R/push-franka-gpu/$method-s0/summary.json"
+  if [ -f "$s" ]; then
+    $PY -c "import json,sys; s=json.load(open(sys.argv[1])); print('[gpu_push]', s['method'], 'final', s['final'], 'wall', round(s['wall_time_s'], 1), 's on', s['device'].get('kind'))" "$s"
+  else
+    say "$method: no summary (checkpoint only: resume with --resume)"
+  fi
 }
-run_method mala 200
-run_method dr 90
-run_method rmh 200
+run_push mala "$MALA_S"
+run_push dr "$DR_S"
+tar czf "$OUT/push_runs.tar.gz" -C "$R" push-franka-gpu && say "wrote push_runs.tar.gz"
 
-tar czf "$OUT/push_runs.tar.gz" -C runs push-gpu && echo "[gpu_push] wrote $OUT/push_runs.tar.gz"
-echo "[gpu_push] done in $(elapsed) s"
+B=$(( $(left) - 5 ))
+if [ "$B" -ge 20 ]; then
+  say "bench_push (timeout $B s)"
+  timeout -k 5 "$B" $PY scripts/bench_push.py "${BENCH_ARGS[@]}" --budget-s $(( B - 25 )) --out "$OUT" || say "bench_push stopped (exit $?)"
+else
+  say "skip bench_push: $(left) s left"
+fi
+say "done"
