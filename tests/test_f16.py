@@ -20,11 +20,12 @@ from mjx_robust import scenarios
 from mjx_robust.errors import ConfigError
 from mjx_robust.f16 import control, policy, sim
 from mjx_robust.f16.control import IDX
+from mjx_robust.scenarios import f16 as f16_scenario
 
 REFERENCE = Path(__file__).with_name("test_f16_reference.json")
 
 GCAS_ONLY_15S = sim.SimConfig()  # the paper's 15 s at dt = 0.01, forward Euler
-POLICY = policy.PolicyConfig()
+POLICY = policy.PolicyConfig(threshold_low_ft=0.0, threshold_high_ft=2000.0)  # default box and gains
 
 
 @functools.lru_cache(maxsize=None)
@@ -199,7 +200,9 @@ def test_gradients_match_finite_differences():
         key = jax.random.key(1)
         design = policy.design_prior(POLICY).sample(key)
         design = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), design)
-        design["threshold"] = jnp.asarray(-7.5, jnp.float64)  # 250 ft: the gate is half open
+        b, lo, hi = POLICY.prior_box, POLICY.threshold_low_ft, POLICY.threshold_high_ft
+        assert lo < 250.0 < hi
+        design["threshold"] = jnp.asarray(-b + 2 * b * (250.0 - lo) / (hi - lo), jnp.float64)  # 250 ft: the gate is half open
         y = jnp.asarray([250.0, 0.0, -0.3, 0.0, 0.05], jnp.float64)
         x0 = sim.initial_state(y)
         value_fn, grad_fn = _grad_fn(1.0)
@@ -242,12 +245,61 @@ def test_scenario_problem_and_priors():
     assert np.all(np.abs(z.std(0) - 1) < 0.05)
     corr = np.corrcoef(z.T) - np.eye(5)
     assert np.max(np.abs(corr)) < 4 / np.sqrt(4000)
-    # the design prior: every normalised parameter in [-B, B], B = 10; the threshold maps to [0, 2000] ft
+    # the design prior: every normalised parameter in [-B, B]; the threshold maps to [low, high] ft
+    b = float(sc.params["prior_box"])
+    lo, hi = float(sc.params["threshold_low_ft"]), float(sc.params["threshold_high_ft"])
+    pol = f16_scenario.settings(sc.params)[1]
     design = problem.design_prior.sample(jax.random.key(1))
     assert set(design) == {"w1", "b1", "w2", "b2", "w3", "b3", "threshold"}
-    assert all(float(jnp.max(jnp.abs(v))) <= 10.0 for v in design.values())
-    assert float(policy.threshold_ft({"threshold": jnp.asarray(-10.0)}, POLICY)) == 0.0
-    assert float(policy.threshold_ft({"threshold": jnp.asarray(10.0)}, POLICY)) == 2000.0
+    assert all(float(jnp.max(jnp.abs(v))) <= b for v in design.values())
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(-b)}, pol)) == pytest.approx(lo, abs=1e-3)
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(b)}, pol)) == pytest.approx(hi, rel=1e-6)
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(0.0)}, pol)) == pytest.approx((lo + hi) / 2, rel=1e-6)
+    # outside the box (the soft walls' tails) the threshold is held at the range ends
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(-3 * b)}, pol)) == pytest.approx(lo, abs=1e-3)
+    assert float(policy.threshold_ft({"threshold": jnp.asarray(3 * b)}, pol)) == pytest.approx(hi, rel=1e-6)
+
+
+def _random_states(n, key):
+    """Flight states around trim (attitudes, rates, speed perturbed), 300 +- 100 ft high (below
+    any threshold: the gate is open), and random GCAS modes."""
+    k1, k2 = jax.random.split(key)
+    x = np.tile(np.asarray(control.TRIM_STATE, np.float32), (n, 1))
+    dz = np.asarray(jax.random.normal(k1, (n, 8)))
+    for j, (name, s) in enumerate(
+        [("vt", 50.0), ("alpha", 0.1), ("phi", 1.0), ("theta", 0.5), ("p", 0.5), ("q", 0.3), ("r", 0.1), ("h", 0.0)]
+    ):
+        x[:, IDX[name]] += s * dz[:, j]
+    x[:, IDX["h"]] = 300.0 + 100.0 * dz[:, 7]
+    return jnp.asarray(x), jax.random.randint(k2, (n,), 0, 3)
+
+
+def test_prior_residual_is_small_but_the_box_holds_a_strong_one():
+    """The default prior: a prior design's residual is a small correction to the GCAS (RMS of
+    the ungated output below 25 % of full scale over 128 prior designs x 64 states), while the
+    box contains designs whose residual reaches more than half of full scale (the output layer
+    aligned with one state's hidden features)."""
+    sc = scenarios.load("f16-gcas")
+    pol = f16_scenario.settings(sc.params)[1]
+    b = pol.prior_box
+    xs, modes = _random_states(64, jax.random.key(3))
+    designs = jax.vmap(sc.problem.design_prior.sample)(jax.random.split(jax.random.key(4), 128))
+    designs["threshold"] = jnp.full((128,), b)  # gate open at these altitudes: compare the raw output
+    scales = np.array([pol.scale_nz, pol.scale_ps, pol.scale_ny_r, pol.scale_throttle])
+    res = jax.vmap(lambda d: jax.vmap(lambda x, m: policy.residual_reference(d, x, m, pol))(xs, modes))(designs)
+    gates = np.asarray(jax.vmap(lambda h: policy.gate({"threshold": jnp.asarray(b)}, h, pol))(xs[:, IDX["h"]]))
+    frac = np.asarray(res) / scales / gates[None, :, None]  # tanh output in [-1, 1]
+    rms = float(np.sqrt(np.mean(frac**2)))
+    assert 0.005 < rms < 0.25, rms
+    # one design from the same box with the output layer aligned with state 0's hidden features
+    d = jax.tree.map(lambda a: a[0], designs)
+    z = policy.features(xs[0], modes[0])
+    z = jnp.tanh(policy._layer(z, d["w1"], d["b1"], pol))
+    z = jnp.tanh(policy._layer(z, d["w2"], d["b2"], pol))
+    d["w3"] = jnp.tile(b * jnp.sign(z)[:, None], (1, 4))
+    d["b3"] = jnp.full((4,), b)
+    strong = np.asarray(policy.residual_reference(d, xs[0], modes[0], pol)) / scales / gates[0]
+    assert np.all(strong > 0.5), strong
 
 
 def test_whitened_failures_map_to_the_paper_prior():
@@ -277,6 +329,8 @@ def test_zero_residual_design_is_the_reference_gcas():
         ({"threshold_low_ft": 500.0, "threshold_high_ft": 100.0}, "threshold_high_ft"),
         ({"dt": 0.0}, "dt"),
         ({"softmin_temperature_ft": -1.0}, "softmin_temperature_ft"),
+        ({"output_gain": 0.0}, "output_gain"),
+        ({"weight_gain": -1.0}, "weight_gain"),
     ],
 )
 def test_bad_parameters_raise(override, message):

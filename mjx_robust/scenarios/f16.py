@@ -48,10 +48,11 @@ PARAMS: dict[str, Any] = {
     "softmin_temperature_ft": 1.0,  # ft, temperature of the log-sum-exp minimum of the altitude
     "remat": True,  # recompute steps in the backward pass (bounded memory)
     "hidden": 32,  # units in each of the two hidden layers
-    "prior_box": 10.0,  # every design parameter ~ U(-B, B) (see mjx_robust.f16.policy)
-    "weight_gain": 0.1,  # real weight = parameter * gain / sqrt(fan_in) (see mjx_robust.f16.policy)
-    "wall_sharpness": 50.0,  # steepness of the prior box's walls, in 1 / box width
-    "threshold_low_ft": 0.0,  # range of the residual's altitude threshold
+    "prior_box": 1.0,  # every design parameter ~ U(-B, B) (see mjx_robust.f16.policy for the defaults' reasons)
+    "weight_gain": 4.0,  # hidden layers: real weight = parameter * gain / sqrt(fan_in)
+    "output_gain": 0.5,  # the same for the output layer (small: a prior residual is a small correction)
+    "wall_sharpness": 4.0,  # steepness of the prior box's walls, in 1 / box width
+    "threshold_low_ft": 500.0,  # range of the residual's altitude threshold (held there outside the box)
     "threshold_high_ft": 2000.0,
     "switch_width_ft": 50.0,  # width of the sigmoid gate on the threshold
     "scale_nz": 3.0,  # g: full-scale residual Nz command
@@ -79,6 +80,7 @@ def settings(params: Mapping[str, Any]):
         hidden=int(params["hidden"]),
         prior_box=float(params["prior_box"]),
         weight_gain=float(params["weight_gain"]),
+        output_gain=float(params["output_gain"]),
         wall_sharpness=float(params["wall_sharpness"]),
         threshold_low_ft=float(params["threshold_low_ft"]),
         threshold_high_ft=float(params["threshold_high_ft"]),
