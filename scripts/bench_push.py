@@ -12,7 +12,7 @@ Gradient rows count physics steps of the primal episode (B x steps), not the tan
 CPU MuJoCo runs the same scene and controller with ``mj_step1`` / ``mj_step2`` from Python (one
 core), at the MJX settings and at validation's accurate settings, and also ``mj_step`` alone with
 a constant control (the C library's raw speed). Each compiled function is timed after a first (compiling) call: median of
-``--repeats`` calls. Sizes are run in increasing order; a measurement is skipped when its
+``--repeats`` calls. Sizes are run in the order given (``--sizes``, then ``--grad-sizes``); a measurement is skipped when its
 estimate (the mode's last compile time plus its call time scaled by the batch) would pass
 ``--budget-s``. The CPU MuJoCo rows come first.
 
@@ -60,7 +60,7 @@ def bench_mjx(problem, steps, sizes, modes, repeats, budget, key, grad_sizes=Non
     }
     t_start = time.perf_counter()
     seen: dict[str, tuple[int, float, float]] = {}  # mode -> (batch, compile s, s per call) of its last row
-    all_sizes = sorted(set(sizes) | set(grad_sizes or ()))
+    all_sizes = list(dict.fromkeys([*sizes, *(grad_sizes or ())]))  # in the order given (extremes first, when time is short)
     for b in all_sizes:
         if time.perf_counter() - t_start > budget:
             print(f"budget of {budget:.0f} s spent: skipping batch sizes from {b}", flush=True)
@@ -76,6 +76,8 @@ def bench_mjx(problem, steps, sizes, modes, repeats, budget, key, grad_sizes=Non
             if mode in seen:  # this mode's last compile time, and its call time scaled by the batch (at least)
                 b0, c0, t0 = seen[mode]
                 estimate = c0 + (repeats + 1) * t0 * max(1.0, b / b0)
+            elif seen:  # a mode not compiled yet: gradients compiled ~3x longer than the forward pass on CPU
+                estimate = (3.0 if mode != "forward" else 1.0) * max(c for _, c, _ in seen.values())
             else:
                 estimate = 0.0
             if spent + estimate > budget:
@@ -174,7 +176,7 @@ def main(argv=None) -> int:
     def emit(rows_so_far):  # rewritten after every row, so a run stopped by a timeout keeps what it measured
         results.write_json(path, {**report, "rows": list(rows_so_far)})
 
-    grad_sizes = None if args.grad_sizes is None else {int(s) for s in args.grad_sizes.split(",") if s}
+    grad_sizes = None if args.grad_sizes is None else [int(s) for s in args.grad_sizes.split(",") if s]
     rows = []
     if args.cpu_episodes > 0:  # first: cheap, and the reference the MJX rows are compared with
         rows += bench_cpu(setup, problem, args.cpu_episodes, key)

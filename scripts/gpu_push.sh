@@ -44,7 +44,7 @@ if [ "${SMOKE:-0}" = "1" ]; then  # seconds on 2 CPU cores, to check the plumbin
   MALA_S=${MALA_S:-150}; DR_S=${DR_S:-90}
 else  # the paper's K=10, M=10, n=10 (the scenario's defaults)
   RUN_SETS=(--set before_rounds=${BEFORE_ROUNDS:-0})
-  BENCH_ARGS=(--sizes 1,16,256,1024,4096 --grad-sizes 1,64,4096 --modes forward,grad_design,grad_all --repeats 2 --cpu-episodes 5)
+  BENCH_ARGS=(--sizes 1,4096,256,16,1024 --grad-sizes 1,4096,64 --modes forward,grad_all,grad_design --repeats 2 --cpu-episodes 5)
   MALA_S=${MALA_S:-130}; DR_S=${DR_S:-80}
 fi
 # A jaxlib whose XLA does not know one of mjx_robust/xla_cpu.py's CPU flags aborts at start-up
@@ -57,6 +57,12 @@ if [ -z "${MJX_ROBUST_XLA_CPU_FLAGS+set}" ]; then
   done
   export MJX_ROBUST_XLA_CPU_FLAGS="$ok"
 fi
+# GPU compile time: no autotuning of the many tiny matrix products (MJX's 13-dof scene), if this
+# XLA knows the flag (XLA_FLAGS already set by the caller win).
+if [ -z "${XLA_FLAGS:-}" ] && XLA_FLAGS=--xla_gpu_autotune_level=0 JAX_PLATFORMS=cpu $PY -c "import jax.numpy as j; j.ones(2).sum().block_until_ready()" >/dev/null 2>&1; then
+  export XLA_FLAGS=--xla_gpu_autotune_level=0
+fi
+say "XLA_FLAGS=${XLA_FLAGS:-} MJX_ROBUST_XLA_CPU_FLAGS=${MJX_ROBUST_XLA_CPU_FLAGS}"
 say "jax: $($PY -c 'import jax; print(jax.__version__, jax.devices())' 2>&1 | tail -1)"
 
 run_push() {  # method, timeout (s)

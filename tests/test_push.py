@@ -110,7 +110,7 @@ def test_functional_object_model_equals_put_model_of_the_recompiled_scene(setup)
 
 
 def test_mjx_matches_cpu_mujoco_after_one_step_and_200_steps(setup, mjx_runs, cpu_runs):
-    """Same settings (10 ms, 5/8 iterations), same controller: float32 MJX against float64 MuJoCo.
+    """Same settings (10 ms, Newton 10/8 iterations), same controller: float32 MJX against float64 MuJoCo.
 
     Tolerances: after one step, every coordinate within 1e-5 (rad or m); after 200 steps (2 s,
     pushes of up to 15 cm), the arm's joints within 0.02 rad, the object's position within 1 cm
@@ -249,6 +249,8 @@ def test_validate_replays_both_designs_on_cpu_and_compares_with_mjx(scenario_and
     assert initial["cpu"]["stuck_rate"] == 1.0 and initial["mjx"]["stuck_rate"] == 1.0
     assert initial["class_agreement"] == 1.0
     assert repaired["cpu"]["failure_rate"] < initial["cpu"]["failure_rate"]
+    # CPU MuJoCo at MJX's own settings: also stuck everywhere for the push over the top
+    assert initial["cpu_at_mjx_settings"]["stuck_rate"] == 1.0 and initial["cpu_at_mjx_settings"]["class_agreement_with_mjx"] == 1.0
     for part in (initial, repaired):
         assert 0.0 <= part["class_agreement"] <= 1.0
         assert sum(map(sum, part["confusion_cpu_rows_mjx_cols"]["counts"])) == 4

@@ -29,7 +29,10 @@ DEFAULT_PARAMS: dict[str, Any] = {
     # MJX physics (rollouts and gradients)
     "timestep": 0.01,  # s
     "solver": "newton",  # cg | newton (see mjx_robust.push.scene.SceneConfig)
-    "solver_iterations": 5,
+    # 10, not 5: at 5 Newton iterations a low-friction object (mu < 0.25) slid off the pusher and
+    # tumbled (tilt > 100 deg) where the accurate CPU solve (2 ms, 100 iterations) and MuJoCo at
+    # 10 ms with 10 or more iterations had it clear: 4 of 60 validation objects; 0 of 60 at 10
+    "solver_iterations": 10,
     "ls_iterations": 8,
     # episode phases (s)
     "t_descend": 0.3,
@@ -53,6 +56,11 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "obs_noise_r": 0.1,  # m
     # policy
     "hidden": 32,
+    # steepness of the U(-1, 1) prior's walls on every weight (SmoothUniform sharpness, per box
+    # width): 4 = the density halves at +-1 and falls by e every 0.5 beyond. With 50 (sharp walls)
+    # a MALA proposal at tau = 1e-2 (noise 0.14 per weight) leaves the box in one of the 1,218
+    # weights almost surely: acceptance 2e-12 on the prior alone, 0 in a CPU run (benchmarks/push.md)
+    "design_wall_sharpness": 4.0,
     "z_min": 0.02,
     "z_max": 0.22,
     "f_min": 1.0,
@@ -112,6 +120,8 @@ def make_push(params: Mapping[str, Any]) -> PushSetup:
     for name in ("cpu_timestep",):
         if not 0 < float(p[name]) <= 0.02:
             raise ConfigError(f"push-franka: {name} must be in (0, 0.02] s; got {p[name]}")
+    if not float(p["design_wall_sharpness"]) > 0:
+        raise ConfigError(f"push-franka: design_wall_sharpness must be > 0; got {p['design_wall_sharpness']}")
     if int(p["record_episodes"]) < 0:
         raise ConfigError(f"push-franka: record_episodes must be >= 0; got {p['record_episodes']}")
     return PushSetup(scene=scene(scene_cfg), episode=_episode(scene_cfg, controller, task), policy=policy, prior=prior, params=p)
@@ -121,7 +131,7 @@ def make_problem(params: Mapping[str, Any]) -> Problem:
     setup = make_push(params)
     return Problem(
         cost=setup.cost,
-        design_prior=design_prior(setup.policy),
+        design_prior=design_prior(setup.policy, sharpness=float(setup.params["design_wall_sharpness"])),
         failure_prior=setup.prior,
         failure_level=FAILURE_LEVEL,
         name="push-franka",

@@ -51,15 +51,16 @@ _OBJ = "push_bottle/"
 class SceneConfig:
     """Geometry and physics options of the scene (plain data; SI units)."""
 
-    # physics used by MJX (rollouts, gradients): Newton, 5 iterations and 8 line-search
-    # iterations (the brief's measurement: the same gradients as 100/50), and a sparse inertia
+    # physics used by MJX (rollouts, gradients): Newton, 10 iterations and 8 line-search
+    # iterations (5/8 gave the same gradients as 100/50 on one push, but wrong outcomes for
+    # low-friction objects), and a sparse inertia
     # factorisation, which MJX does in plain JAX rather than with LAPACK (batched LAPACK kernels
     # of XLA:CPU deadlocked on 2 cores, see mjx_robust.push). The conjugate-gradient solver is
     # not usable for gradients: its line search takes norms and square roots of vectors that
     # vanish at convergence, and the forward-mode tangents came out NaN.
     timestep: float = 0.01  # s
     solver: str = "newton"  # newton | cg
-    iterations: int = 5  # constraint-solver iterations
+    iterations: int = 10  # constraint-solver iterations (5 let low-friction objects tumble: mjx_robust.push.problem)
     ls_iterations: int = 8  # line-search iterations
     jacobian: str = "sparse"  # sparse | dense (inertia factorisation)
     # geometry

@@ -7,7 +7,8 @@ and its repaired design) plans a push from the noisy observations; the episode t
   ``cpu_ls_iterations``, MuJoCo's default tolerance), one compiled model per object, and
 * in MJX at the scenario's settings, batched over the same objects,
 
-and each episode is classified as *clear* (moved at least ``clear_distance``, never tilted past
+and, to tell MJX-versus-MuJoCo differences from those of the settings, on CPU MuJoCo at MJX's
+settings too; each episode is classified as *clear* (moved at least ``clear_distance``, never tilted past
 ``tip_angle_deg``), *tipped* or *stuck*. The report gives both back ends' failure rates (with
 95 % Wilson intervals), the class agreement, the confusion matrix, and the differences of the
 two outcomes.
@@ -136,6 +137,11 @@ def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: in
     t0 = time.perf_counter()
     cpu = cpu_outcomes(setup, plan_list, ys, settings)
     t_cpu = time.perf_counter() - t0
+    # the same C library at MJX's own settings: separates MJX-versus-MuJoCo differences from
+    # those of the settings (timestep, solver iterations)
+    t0 = time.perf_counter()
+    cpu_like = cpu_outcomes(setup, plan_list, ys, CpuSettings.like_mjx())
+    t_like = time.perf_counter() - t0
     report: dict[str, Any] = {
         "samples": int(n),
         "cpu_settings": {"timestep": settings.timestep, "solver": settings.solver, "iterations": settings.iterations,
@@ -147,9 +153,17 @@ def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: in
         "failure": {"clear_distance_m": setup.episode.task.clear_distance, "tip_angle_deg": setup.episode.task.tip_angle_deg},
         "mjx_seconds": t_mjx,
         "cpu_seconds": t_cpu,
+        "cpu_mjx_settings_seconds": t_like,
     }
-    for k, pl, c, m in zip(names, plan_list, cpu, mjx):
-        report[k] = {**compare(setup, c, m), "plan_mean": {"z_push_m": float(pl[:, 0].mean()), "force_n": float(pl[:, 1].mean())}}
+    task = setup.episode.task
+    for k, pl, c, m, cl in zip(names, plan_list, cpu, mjx, cpu_like):
+        codes_like, codes_mjx, codes_cpu = classify(cl, task), classify(m, task), classify(c, task)
+        report[k] = {
+            **compare(setup, c, m),
+            "cpu_at_mjx_settings": {**_rates(codes_like), "class_agreement_with_mjx": float(np.mean(codes_like == codes_mjx)),
+                                    "class_agreement_with_cpu": float(np.mean(codes_like == codes_cpu))},
+            "plan_mean": {"z_push_m": float(pl[:, 0].mean()), "force_n": float(pl[:, 1].mean())},
+        }
     return report
 
 

@@ -50,7 +50,10 @@ SCENARIOS = [
             "n_designs": 10,
             "n_failures": 10,
             "step_size_design": 1e-2,
-            "step_size_failure": 1e-2,
+            # tau_y: the objects' parameters are in SI units with ranges of 0.1-0.9 (h: 0.1 m), so
+            # the paper's 1e-2 (noise 0.14 per coordinate) leaves the prior box on most proposals:
+            # MALA acceptance on the prior alone 0.4 % at 1e-2, 26 % at 1e-3, 76 % at 1e-4
+            "step_size_failure": 1e-4,
             "quench_rounds": 0,
             "tempering": 10.0,
             "grad_clip": 10.0,
