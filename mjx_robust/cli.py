@@ -63,6 +63,11 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _num(value):
+    """A summary number for printing: JSON null (a non-finite value) reads as inf."""
+    return float("inf") if value is None else value
+
+
 def _cmd_run(args) -> int:
     from mjx_robust.runner import run_scenario
 
@@ -86,8 +91,8 @@ def _cmd_run(args) -> int:
     finally:
         if progress:
             progress.close()
-    final = summary["final"]
-    pred = summary["predicted_failure_costs"]
+    final = {k: _num(v) for k, v in summary["final"].items()}
+    pred = {k: _num(v) for k, v in summary["predicted_failure_costs"].items() if k != "values"}
     print(
         f"{summary['scenario']} {summary['method']} seed {summary['seed']}: "
         f"test cost mean {final['test_cost_mean']:.4g} max {final['test_cost_max']:.4g}; "

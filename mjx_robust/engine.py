@@ -86,6 +86,7 @@ HISTORY_KEYS = (
     "step_size_design",
     "step_size_failure",
     "best_index",
+    "design_finite_fraction",  # fraction of design chains whose tempered posterior is finite
     "wall_time",  # seconds for the round, compile included in round 0
 )
 
@@ -348,8 +349,11 @@ class Engine:
         else:
             x_acc_mean, x_gnorm = nan, jnp.full((1,), jnp.nan)
         x_logp = jax.vmap(repair_ld)(designs)
-        x_logp_clean = jnp.where(jnp.isfinite(x_logp), x_logp, -jnp.inf)
-        best = jnp.argmax(x_logp_clean).astype(jnp.int32)
+        x_finite = jnp.isfinite(x_logp)
+        x_logp_clean = jnp.where(x_finite, x_logp, -jnp.inf)
+        # If no design chain has a finite posterior (e.g. every design meets a failure it cannot
+        # evaluate), argmax would pick chain 0 for no reason: keep the previous best chain.
+        best = jnp.where(jnp.any(x_finite), jnp.argmax(x_logp_clean), state.best_index).astype(jnp.int32)
         best_design = _tree_index(designs, best)
 
         # 2. predict against the updated designs
@@ -393,6 +397,7 @@ class Engine:
             "step_size_design": step_x,
             "step_size_failure": step_y,
             "best_index": best,
+            "design_finite_fraction": jnp.mean(x_finite.astype(jnp.float32)),
         }
         new_state = EngineState(designs, failures, step_x, step_y, best)
         return new_state, {k: jnp.asarray(v, jnp.float32) for k, v in diag.items()}

@@ -171,7 +171,11 @@ def run_scenario(
         ck = io.read_npz(folder.checkpoint)
         state = _load_state(ck, scenario)
         start_round = int(ck["next_round"])
-        history = {name: ck[f"history/{name}"].tolist() for name in HISTORY_KEYS}
+        # a key added to the history after the checkpoint was written reads as NaN rounds
+        history = {
+            name: ck[f"history/{name}"].tolist() if f"history/{name}" in ck else [float("nan")] * start_round
+            for name in HISTORY_KEYS
+        }
         elapsed = float(ck["elapsed"])
     resumed_at = start_round
 

@@ -183,7 +183,8 @@ def main(argv=None):
         "config": io.read_json(Path(args.runs) / name / f"{methods[0]}-s{seeds[0]}" / "summary.json")["config"],
         "rows": rows,
         "per_method": aggregate,
-        "matrix_wall_time_s": time.perf_counter() - t0,
+        "runs_wall_time_s": float(sum(r["wall_time_s"] for r in rows)),  # the runs themselves, whenever they ran
+        "this_call_wall_time_s": time.perf_counter() - t0,  # this invocation (skips finished runs)
     }
     bench = Path(args.bench)
     io.write_json(bench / f"{name}_matrix.json", report)

@@ -96,6 +96,25 @@ def test_best_design_is_argmax_of_tempered_posterior():
     assert int(state.best_index) == int(jnp.argmax(ld))
 
 
+def test_best_design_is_kept_when_no_design_chain_is_finite():
+    # every design meets a failure it cannot evaluate (cost inf everywhere): argmax over an
+    # all -inf posterior would pick chain 0 for no reason; the engine keeps the previous best
+    problem = mr.Problem(
+        cost=lambda x, y: jnp.inf * jnp.sum(x * 0 + 1) + jnp.sum(y),
+        design_prior=mr.priors.Normal(0.0, 1.0, (2,)),
+        failure_prior=mr.priors.Normal(0.0, 1.0, (2,)),
+        failure_level=1.0,
+    )
+    cfg = mr.RunConfig(rounds=2, substeps=2, n_designs=4, n_failures=3, test_samples=4)
+    eng = Engine(problem, cfg)
+    key = jax.random.key(1)
+    state = eng.init(key)._replace(best_index=jnp.int32(3))
+    state, hist = eng.step(state, key, 0, eng.test_set(key))
+    assert int(state.best_index) == 3
+    assert hist["design_finite_fraction"] == 0.0
+    assert np.all(np.isfinite(np.asarray(state.designs)))  # chains never become NaN/inf
+
+
 def test_resume_from_state_is_identical_to_uninterrupted():
     sc = mr.scenarios.load("toy-gaussian", rounds=6, substeps=5, n_designs=5, n_failures=5, quench_rounds=2, test_samples=16)
     eng = Engine(sc.problem, sc.config)
