@@ -28,6 +28,9 @@ OUT=${OUT:-/tmp/push_gpu_out}
 mkdir -p "$OUT"
 exec > >(tee -a "$OUT/gpu_push.log") 2>&1
 export RERUN_ANALYTICS=0 PYTHONUNBUFFERED=1
+# float32 matrix products in full precision (no TF32 on the GPU): the contact solve and the
+# controller's operational-space inertia are what the CPU validation is compared with
+export JAX_DEFAULT_MATMUL_PRECISION=${JAX_DEFAULT_MATMUL_PRECISION:-highest}
 T0=$(date +%s)
 PUSH_S=${PUSH_S:-290}
 left() { echo $(( PUSH_S - ($(date +%s) - T0) )); }
@@ -45,7 +48,7 @@ if [ "${SMOKE:-0}" = "1" ]; then  # seconds on 2 CPU cores, to check the plumbin
 else  # the paper's K=10, M=10, n=10 (the scenario's defaults)
   RUN_SETS=(--set before_rounds=${BEFORE_ROUNDS:-0})
   BENCH_ARGS=(--sizes 1,4096,256,16,1024 --grad-sizes 1,4096,64 --modes forward,grad_all,grad_design --repeats 2 --cpu-episodes 5)
-  MALA_S=${MALA_S:-130}; DR_S=${DR_S:-80}
+  MALA_S=${MALA_S:-150}; DR_S=${DR_S:-90}
 fi
 # A jaxlib whose XLA does not know one of mjx_robust/xla_cpu.py's CPU flags aborts at start-up
 # (the GPU machine's may be newer): keep the ones this one accepts (as scripts/gpu_batch.sh).
