@@ -74,7 +74,7 @@ SCENARIOS = [
             "n_designs": 2,
             "n_failures": 2,
             "test_samples": 4,
-            "before_rounds": 1,
+            "before_rounds": 0,  # one engine compile less (minutes on 2 CPU cores); the CPU runs use it too
             "stress_samples": 8,
             "stress_batch": 8,
         },
