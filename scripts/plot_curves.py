@@ -45,6 +45,7 @@ def main(argv=None):
     ap.add_argument("--metric", default="test_cost_mean")
     ap.add_argument("--out", default=None)
     ap.add_argument("--logy", action="store_true")
+    ap.add_argument("--checkpoints", action="store_true", help="also read the history of unfinished runs from their checkpoints")
     args = ap.parse_args(argv)
 
     import matplotlib
@@ -62,9 +63,16 @@ def main(argv=None):
         curves, seeds = [], []
         for folder in folders:
             hist_path = folder / "history.npz"
-            if not hist_path.exists():
+            if hist_path.exists():
+                hist = io.read_npz(hist_path)
+            elif args.checkpoints and (folder / "checkpoint.npz").exists():
+                # a run stopped after its main rounds (e.g. in the "before repair" phase): the
+                # checkpoint holds the main rounds' history
+                ck = io.read_npz(folder / "checkpoint.npz")
+                hist = {k.split("/", 1)[1]: v for k, v in ck.items() if k.startswith("history/")}
+                print(f"{folder}: history from its checkpoint ({int(ck['next_round'])} rounds)")
+            else:
                 continue
-            hist = io.read_npz(hist_path)
             curves.append(hist[args.metric])
             seeds.append(int(folder.name.split("-s")[-1]))
             rounds = hist["round"]

@@ -50,7 +50,9 @@ def test_cost_and_gradients_are_finite_on_prior_samples(name):
 def test_smoke_run_writes_every_result(name, tmp_path):
     spec = mr.scenarios.spec(name)
     out = tmp_path / name
-    summary = run_scenario(name, out, method="mala", seed=0, overrides=dict(spec.smoke))
+    smoke = dict(spec.smoke)
+    method = smoke.pop("method", "mala")  # a scenario whose MJX round compiles for minutes picks a lighter method
+    summary = run_scenario(name, out, method=method, seed=0, overrides=smoke)
     assert summary["status"] == "complete" and summary["scenario"] == name
     for f in ("run.json", "summary.json", "history.npz", "populations.npz", "failures.rrd"):
         assert (out / f).exists(), f

@@ -65,6 +65,10 @@ SCENARIOS = [
         record=_record,
         validate=_validate,
         smoke={
+            # DR compiles one design kernel and no failure kernels: the MALA smoke round (four
+            # kernels around the MJX episode) took 748 s of XLA:CPU compilation on 2 cores.
+            # MALA on push-franka is exercised by tests/test_push.py's gradients and by the runs.
+            "method": "dr",
             "t_descend": 0.02,
             "t_push": 0.03,
             "t_coast": 0.0,
