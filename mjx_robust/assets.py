@@ -4,7 +4,27 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["models_dir", "model_path"]
+__all__ = ["models_dir", "model_path", "import_mjx"]
+
+# mujoco.mjx prints these on import when its optional Warp back end is absent (never used here)
+_MJX_IMPORT_NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
+
+
+def import_mjx():
+    """``mujoco.mjx``, imported without its "Failed to import warp" lines on stdout."""
+    import contextlib
+    import io
+    import sys
+
+    if "mujoco.mjx" in sys.modules:
+        return sys.modules["mujoco.mjx"]
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            from mujoco import mjx
+    finally:
+        sys.stdout.write("".join(line for line in buf.getvalue().splitlines(keepends=True) if not line.startswith(_MJX_IMPORT_NOISE)))
+    return mjx
 
 
 def models_dir() -> Path:

@@ -113,7 +113,9 @@ class PushEpisode:
     """
 
     def __init__(self, scene: PushScene, controller: ControllerConfig | None = None, task: TaskConfig | None = None):
-        from mujoco import mjx
+        from mjx_robust.assets import import_mjx
+
+        mjx = import_mjx()
 
         self.scene = scene
         self.controller = controller or ControllerConfig()

@@ -182,7 +182,9 @@ class PushScene:
     """The compiled scene, its MJX copy and everything looked up once."""
 
     def __init__(self, config: SceneConfig | None = None):
-        from mujoco import mjx
+        from mjx_robust.assets import import_mjx
+
+        mjx = import_mjx()
 
         self.config = config or SceneConfig()
         cfg = self.config
