@@ -28,7 +28,8 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _parse_sets(items: Sequence[str]) -> dict[str, str]:
+def parse_sets(items: Sequence[str]) -> dict[str, str]:
+    """``--set key=value`` items as a dict of strings (the runner converts the types)."""
     out: dict[str, str] = {}
     for item in items:
         if "=" not in item:
@@ -71,7 +72,7 @@ def _num(value):
 def _cmd_run(args) -> int:
     from mjx_robust.runner import run_scenario
 
-    overrides = _parse_sets(args.set or [])
+    overrides = parse_sets(args.set or [])
     if args.devices is not None:
         overrides["devices"] = args.devices
     progress = None

@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mjx_robust import results as io  # noqa: E402
+from mjx_robust.cli import parse_sets  # noqa: E402
 from mjx_robust import scenarios  # noqa: E402
 from mjx_robust.engine import HISTORY_KEYS, Engine, _tree_index  # noqa: E402
 from mjx_robust.f16 import policy  # noqa: E402
@@ -40,16 +41,8 @@ from mjx_robust.priors import sample_n  # noqa: E402
 from mjx_robust.scenarios import f16 as f16_scenario  # noqa: E402
 
 
-def parse_sets(items):
-    out = {}
-    for item in items or []:
-        key, _, value = item.partition("=")
-        out[key.strip()] = value.strip()
-    return out
-
-
 def load(sets):
-    return scenarios.load("f16-gcas", **parse_sets(sets))
+    return scenarios.load("f16-gcas", **parse_sets(sets or []))
 
 
 def cmd_steps(args):
@@ -81,7 +74,7 @@ def cmd_steps(args):
         noise_dlp.append(np.asarray(prior_lp(moved) - lp0))
     noise_dj, noise_dlp = np.stack(noise_dj), np.stack(noise_dlp)
     out = {
-        "sets": parse_sets(args.set),
+        "sets": parse_sets(args.set or []),
         "tau": tau,
         "objective": np.asarray(j0).tolist(),
         "grad_norm": gnorm.tolist(),
@@ -116,7 +109,7 @@ def cmd_run(args):
     eval_ys = sample_n(problem.failure_prior, jax.random.fold_in(jax.random.key(12345), 0), args.eval)
     init_best = _tree_index(state.designs, 0)
     init_costs = np.asarray(evaluate(init_best, eval_ys))
-    print(f"{args.name}: {parse_sets(args.set)}", flush=True)
+    print(f"{args.name}: {parse_sets(args.set or [])}", flush=True)
     print(f"  initial chain 0 on {args.eval} fresh samples: mean J {init_costs.mean():.3f}, failure rate {np.mean(init_costs >= problem.failure_level):.3f}", flush=True)
     for k in range(n):
         state, row = engine.step(state, key, k, test_ys)
@@ -135,7 +128,7 @@ def cmd_run(args):
     pol = f16_scenario.settings(sc.params)[1]
     out = {
         "name": args.name,
-        "sets": parse_sets(args.set),
+        "sets": parse_sets(args.set or []),
         "seed": args.seed,
         "rounds_done": n,
         "rounds": cfg.rounds,

@@ -50,16 +50,7 @@ else  # the paper's K=10, M=10, n=10 (the scenario's defaults)
   BENCH_ARGS=(--sizes 1,4096,256,16,1024 --grad-sizes 1,4096,64 --modes forward,grad_all,grad_design --repeats 2 --cpu-episodes 5)
   MALA_S=${MALA_S:-150}; DR_S=${DR_S:-90}
 fi
-# A jaxlib whose XLA does not know one of mjx_robust/xla_cpu.py's CPU flags aborts at start-up
-# (the GPU machine's may be newer): keep the ones this one accepts (as scripts/gpu_batch.sh).
-if [ -z "${MJX_ROBUST_XLA_CPU_FLAGS+set}" ]; then
-  ok=""
-  for f in $($PY -c "from mjx_robust.xla_cpu import CPU_XLA_FLAGS; print(CPU_XLA_FLAGS)"); do
-    XLA_FLAGS="$f" JAX_PLATFORMS=cpu $PY -c "import jax.numpy as j; j.ones(2).sum().block_until_ready()" >/dev/null 2>&1 \
-      && ok="$ok $f" || say "XLA flag not accepted here: $f"
-  done
-  export MJX_ROBUST_XLA_CPU_FLAGS="$ok"
-fi
+# (scripts/gpu_env.sh keeps only the XLA:CPU flags the GPU machine's jaxlib accepts.)
 # GPU compile time: no autotuning of the many tiny matrix products (MJX's 13-dof scene), if this
 # XLA knows the flag (XLA_FLAGS already set by the caller win).
 if [ -z "${XLA_FLAGS:-}" ] && XLA_FLAGS=--xla_gpu_autotune_level=0 JAX_PLATFORMS=cpu $PY -c "import jax.numpy as j; j.ones(2).sum().block_until_ready()" >/dev/null 2>&1; then

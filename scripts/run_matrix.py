@@ -27,16 +27,9 @@ from mjx_robust import xla_cpu  # noqa: E402
 xla_cpu.apply()  # CPU work-arounds before JAX starts (mjx_robust/xla_cpu.py)
 
 from mjx_robust import results as io  # noqa: E402
+from mjx_robust.cli import parse_sets  # noqa: E402
 from mjx_robust.errors import MjxRobustError  # noqa: E402
 from mjx_robust.runner import RunFolder, device_info, run_scenario, stress_test_run  # noqa: E402
-
-
-def parse_sets(items):
-    out = {}
-    for item in items or []:
-        key, _, value = item.partition("=")
-        out[key.strip()] = value.strip()
-    return out
 
 
 def one(scenario, method, seed, folder: Path, overrides, stress_samples, log):
@@ -159,7 +152,11 @@ def main(argv=None):
     name = args.scenario + (f"-{args.tag}" if args.tag else "")
     methods = [m for m in args.methods.split(",") if m]
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    overrides = parse_sets(args.set)
+    try:
+        overrides = parse_sets(args.set or [])
+    except MjxRobustError as exc:
+        print(f"run_matrix: error: {exc}", file=sys.stderr)
+        return 2
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     rows = []
     t0 = time.perf_counter()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 
-from mjx_robust.push import cpu_xla_flags
+from mjx_robust.xla_cpu import cpu_xla_flags
 
 # XLA:CPU's fusion emitters make MJX ~1000x slower (see mjx_robust.push); this only has an
 # effect if no JAX computation ran in this process yet.

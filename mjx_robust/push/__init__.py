@@ -17,10 +17,10 @@ Modules:
 CPU notes (jaxlib 0.10.2, measured on the 2-core development machine):
 
 * XLA's new CPU fusion emitters turn MJX's kinematics into code about a thousand times slower
-  (1.5 s against 0.4 ms for one ``mjx.kinematics`` of this arm): set :data:`CPU_XLA_FLAGS`
+  (1.5 s against 0.4 ms for one ``mjx.kinematics`` of this arm): set :data:`mjx_robust.xla_cpu.CPU_XLA_FLAGS`
   (``--xla_cpu_use_fusion_emitters=false``, plus two precautions against known jaxlib 0.10.2
   CPU hangs: no YNN fusion, jax-ml/jax#39257, and single-threaded Eigen) in ``XLA_FLAGS``
-  before JAX creates its CPU client (:func:`cpu_xla_flags`).
+  before JAX creates its CPU client (:func:`mjx_robust.xla_cpu.cpu_xla_flags`).
 * Batched gradient episodes hung forever: both threads of XLA's pool sat in batched LAPACK
   triangular solves (``lapack_strsm`` / ``ParallelBatchMap``) waiting for each other. The
   physics therefore avoids LAPACK where it can: the controller solves its small SPD systems
@@ -32,11 +32,3 @@ CPU notes (jaxlib 0.10.2, measured on the 2-core development machine):
 
 GPUs are not affected by these flags.
 """
-
-from __future__ import annotations
-
-__all__ = ["CPU_XLA_FLAGS", "cpu_xla_flags"]
-
-# One list of XLA:CPU work-arounds for the whole package (it honours MJX_ROBUST_XLA_CPU_FLAGS, the
-# subset a different jaxlib accepts); re-exported here for the scripts and tests that import it.
-from mjx_robust.xla_cpu import CPU_XLA_FLAGS, cpu_xla_flags  # noqa: E402

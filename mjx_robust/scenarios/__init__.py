@@ -12,11 +12,8 @@ the scenario's own parameters; anything else is a :class:`ConfigError`.
 
 from __future__ import annotations
 
-import contextlib
 import importlib
-import io
 import pkgutil
-import sys
 from functools import lru_cache
 from typing import Any
 
@@ -29,21 +26,6 @@ _SKIP = {"base"}
 _BROKEN: dict[str, str] = {}
 
 
-# mujoco.mjx prints "Failed to import warp: ..." on import when the optional Warp back end
-# is absent (we never use it); drop those lines, keep anything else a module prints.
-_NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
-
-
-def _quiet_import(name: str):
-    buf = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(buf):
-            return importlib.import_module(name)
-    finally:
-        kept = [line for line in buf.getvalue().splitlines(keepends=True) if not line.startswith(_NOISE)]
-        sys.stdout.write("".join(kept))
-
-
 @lru_cache(maxsize=1)
 def _registry() -> dict[str, ScenarioSpec]:
     found: dict[str, ScenarioSpec] = {}
@@ -51,7 +33,7 @@ def _registry() -> dict[str, ScenarioSpec]:
         if info.name in _SKIP or info.name.startswith("_"):
             continue
         try:
-            module = _quiet_import(f"{__name__}.{info.name}")
+            module = importlib.import_module(f"{__name__}.{info.name}")
         except Exception as exc:  # one broken module must not hide the others
             _BROKEN[info.name] = f"{type(exc).__name__}: {exc}"
             continue
