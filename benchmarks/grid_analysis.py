@@ -68,7 +68,7 @@ def analyse(folder: Path):
     key = jax.random.fold_in(jax.random.key(int(stress["stress_seed"])), STRESS_KEY_SALT)
 
     # the stress samples' costs and violations (same keys as stress_costs)
-    costs = stress_costs(problem, design, key, n)
+    costs, _ = stress_costs(problem, design, key, n)
     ev = jax.jit(jax.vmap(lambda y: d.evaluate(design, y), in_axes=0))
     viol = np.empty(n)
     batch = 10_000

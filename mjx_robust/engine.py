@@ -73,10 +73,10 @@ HISTORY_KEYS = (
     "lambda",
     "test_cost_mean",  # best design, on the fixed test set of prior samples
     "test_cost_max",
-    "test_failure_rate",  # fraction of test samples with J >= failure_level
+    "test_failure_rate",  # fraction of test samples that fail (J >= failure_level, or the problem's predicate)
     "predicted_cost_mean",  # best design, on the current predicted failures
     "predicted_cost_max",
-    "predicted_failure_rate",  # fraction of predicted failures with J(best, y) >= failure_level
+    "predicted_failure_rate",  # fraction of predicted failures on which the best design fails
     "design_accept",  # mean acceptance over chains and steps
     "failure_accept",
     "design_grad_norm",  # mean gradient norm (NaN for RMH)
@@ -259,7 +259,7 @@ class Engine:
 
     # -- log-densities -----------------------------------------------------------
     def _cost(self, x, y):
-        return self.problem.cost_scale * self.problem.cost(x, y)
+        return self.problem.cost_scale * self.problem.value(x, y)
 
     def repair_logdensity(self, failures: PyTree, lam) -> Callable[[PyTree], jax.Array]:
         prior = self.problem.design_prior
@@ -367,14 +367,13 @@ class Engine:
         y_logp = jax.vmap(predict_ld)(failures)
 
         # diagnostics of the best design
-        level = self.problem.failure_level
-        test_costs = jax.vmap(lambda y: self.problem.cost(best_design, y))(test_ys)
-        pred_costs = jax.vmap(lambda y: self.problem.cost(best_design, y))(failures)
+        test_costs, test_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(test_ys)
+        pred_costs, pred_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(failures)
 
-        def rate(costs):
-            if level is None:
+        def rate(failed):
+            if not self.problem.defines_failure:
                 return nan
-            return jnp.mean((~jnp.isfinite(costs)) | (costs >= level)).astype(jnp.float32)
+            return jnp.mean(failed).astype(jnp.float32)
 
         def finite_mean(v):
             ok = jnp.isfinite(v)
@@ -384,10 +383,10 @@ class Engine:
             "lambda": lam,
             "test_cost_mean": jnp.mean(test_costs),
             "test_cost_max": jnp.max(test_costs),
-            "test_failure_rate": rate(test_costs),
+            "test_failure_rate": rate(test_failed),
             "predicted_cost_mean": jnp.mean(pred_costs),
             "predicted_cost_max": jnp.max(pred_costs),
-            "predicted_failure_rate": rate(pred_costs),
+            "predicted_failure_rate": rate(pred_failed),
             "design_accept": x_acc_mean,
             "failure_accept": y_acc_mean,
             "design_grad_norm": jnp.mean(x_gnorm),

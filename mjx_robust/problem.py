@@ -9,6 +9,11 @@ The engine sees nothing else of a system. A scenario (or a user) builds a
 ...     failure_prior=priors.Normal(0.0, 1.0, shape=(3,)),
 ...     failure_level=2.0,                                       # J >= 2 is a failure
 ... )
+
+A failure is ``J >= failure_level`` unless the problem states its own predicate: with
+``has_aux=True`` the cost returns ``(J, outputs)`` (any PyTree of simulation outputs)
+and ``failure_fn(J, outputs) -> bool`` decides, e.g. "some hider's closest approach
+exceeds the sensing range". A non-finite cost is always a failure.
 """
 
 from __future__ import annotations
@@ -35,14 +40,20 @@ class Problem:
 
     Attributes:
       cost: ``J(S(x, y))``, a JAX function of one design ``x`` and one exogenous
-        sample ``y`` (any PyTrees) returning a scalar. Higher is worse. It must be
+        sample ``y`` (any PyTrees) returning a scalar (or ``(scalar, outputs)`` with
+        ``has_aux=True``). Higher is worse. It must be
         differentiable almost everywhere for the gradient-based methods (MALA, GD,
         DR); RMH needs only its values. It may return NaN or inf in invalid
         regions: those positions get log-density ``-inf`` and are never accepted.
       design_prior: prior over ``x`` (``sample(key)``, ``log_prob(x)``).
       failure_prior: prior over ``y``.
-      failure_level: ``J >= failure_level`` counts as a failure in histories and
-        stress tests (``None``: no failure rate is reported).
+      failure_level: ``J >= failure_level`` counts as a failure in histories,
+        stress tests and estimators (``None`` and no ``failure_fn``: no failure rate
+        is reported).
+      failure_fn: optional predicate ``(J, outputs) -> bool`` replacing
+        ``J >= failure_level`` (``outputs`` is ``None`` unless ``has_aux``). The
+        level, if also given, stays the cost scale the failure is read on in tables.
+      has_aux: ``cost`` returns ``(J, outputs)``; the samplers use ``J`` only.
       name: for logs and results.
       cost_scale: the cost enters both posteriors multiplied by this factor (the
         paper's is 1).
@@ -54,6 +65,8 @@ class Problem:
     failure_level: float | None = None
     name: str = "problem"
     cost_scale: float = 1.0
+    failure_fn: Callable[[jax.Array, PyTree], jax.Array] | None = None
+    has_aux: bool = False
 
     def __post_init__(self) -> None:
         if not callable(self.cost):
@@ -64,6 +77,34 @@ class Problem:
             raise ProblemError(f"failure_level must be finite or None, got {self.failure_level}")
         if not (math.isfinite(self.cost_scale) and self.cost_scale > 0):
             raise ProblemError(f"cost_scale must be finite and > 0, got {self.cost_scale}")
+        if self.failure_fn is not None and not callable(self.failure_fn):
+            raise ProblemError(f"Problem.failure_fn must be callable (J, outputs) -> bool, got {type(self.failure_fn).__name__}")
+
+    # -- evaluation ---------------------------------------------------------------
+    def value(self, x: PyTree, y: PyTree) -> jax.Array:
+        """``J(x, y)`` alone (the samplers' view; outputs, if any, are dropped)."""
+        out = self.cost(x, y)
+        return out[0] if self.has_aux else out
+
+    @property
+    def defines_failure(self) -> bool:
+        """Whether a failure is defined (a level or a predicate)."""
+        return self.failure_fn is not None or self.failure_level is not None
+
+    def failed(self, cost: jax.Array, outputs: PyTree = None) -> jax.Array:
+        """The failure predicate on an evaluated cost (non-finite costs always fail)."""
+        bad = ~jnp.isfinite(cost)
+        if self.failure_fn is not None:
+            return bad | jnp.asarray(self.failure_fn(cost, outputs), bool)
+        if self.failure_level is None:
+            return bad
+        return bad | (cost >= self.failure_level)
+
+    def evaluate(self, x: PyTree, y: PyTree) -> tuple[jax.Array, jax.Array]:
+        """``(J, failed)`` for one pair, simulating once."""
+        out = self.cost(x, y)
+        cost, outputs = (out[0], out[1]) if self.has_aux else (out, None)
+        return cost, self.failed(cost, outputs)
 
     # -- shapes -----------------------------------------------------------------
     def design_shape(self) -> PyTree:
@@ -85,10 +126,16 @@ class Problem:
         """Trace the cost once on prior-shaped inputs and check that it returns a scalar."""
         x, y = self.design_shape(), self.failure_shape()
         try:
-            out = jax.eval_shape(self.cost, x, y)
+            out = jax.eval_shape(self.value, x, y)
         except Exception as exc:  # pragma: no cover - message carries the cause
             raise ProblemError(f"{self.name}: cost(x, y) failed on prior-shaped inputs: {exc}") from exc
         if not (hasattr(out, "shape") and out.shape == ()):
             raise ProblemError(f"{self.name}: cost(x, y) must return a scalar, got {out}")
         if not jnp.issubdtype(out.dtype, jnp.floating):
             raise ProblemError(f"{self.name}: cost(x, y) must return a float, got dtype {out.dtype}")
+        try:
+            _, flag = jax.eval_shape(self.evaluate, x, y)
+        except Exception as exc:  # pragma: no cover - message carries the cause
+            raise ProblemError(f"{self.name}: failure_fn failed on the cost's outputs: {exc}") from exc
+        if flag.shape != ():
+            raise ProblemError(f"{self.name}: failure_fn must return one boolean per (x, y), got shape {flag.shape}")

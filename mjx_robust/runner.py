@@ -210,7 +210,7 @@ def run_scenario(
         before_failures = result.initial_failures
 
     problem = scenario.problem
-    cost_of = jax.jit(jax.vmap(problem.cost, in_axes=(None, 0)))
+    cost_of = jax.jit(jax.vmap(problem.value, in_axes=(None, 0)))
     pred_costs = np.asarray(cost_of(result.design, result.failures), dtype=np.float64)
     before_costs = np.asarray(cost_of(initial_design, before_failures), dtype=np.float64)
 

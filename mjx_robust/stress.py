@@ -49,13 +49,13 @@ def _batch_fn(problem: Problem, batch: int, sharding=None):
         if sharding is not None:
             keys = jax.lax.with_sharding_constraint(keys, sharding)
         ys = jax.vmap(problem.failure_prior.sample)(keys)
-        return jax.vmap(lambda y: problem.cost(design, y))(ys)
+        return jax.vmap(lambda y: problem.evaluate(design, y))(ys)
 
     return jax.jit(costs)
 
 
-def stress_costs(problem: Problem, design: Any, key: jax.Array, n: int, batch: int = 10_000, sharding=None) -> np.ndarray:
-    """Costs ``J(design, y_i)`` for ``n`` prior samples ``y_i``, in batches of ``batch``."""
+def stress_costs(problem: Problem, design: Any, key: jax.Array, n: int, batch: int = 10_000, sharding=None) -> tuple[np.ndarray, np.ndarray]:
+    """Costs ``J(design, y_i)`` and failure flags for ``n`` prior samples ``y_i``, in batches of ``batch``."""
     batch = max(1, min(batch, n))
     if sharding is not None:
         count = sharding.mesh.size
@@ -65,10 +65,12 @@ def stress_costs(problem: Problem, design: Any, key: jax.Array, n: int, batch: i
 
     if sharding is not None:
         design = shard_lib.put_replicated(design, sharding.mesh)
-    out = []
+    costs, failed = [], []
     for start in range(0, n, batch):
-        out.append(shard_lib.to_host(fn(design, key, jnp.uint32(start))))
-    return np.concatenate(out)[:n].astype(np.float64)
+        c, f = shard_lib.to_host(fn(design, key, jnp.uint32(start)))
+        costs.append(c)
+        failed.append(f)
+    return np.concatenate(costs)[:n].astype(np.float64), np.concatenate(failed)[:n].astype(bool)
 
 
 def stress_test(
@@ -86,10 +88,11 @@ def stress_test(
     Returns a JSON-ready dict: cost on the predicted failures (min, mean, max), the
     observed quantiles and max, ``p_worse_than_predicted`` (the fraction of random
     samples whose cost exceeds the worst predicted failure), and the failure rate
-    (``J >= problem.failure_level``) with a 95 % Wilson interval. A non-finite cost
-    counts as a failure and as worse than any prediction; their number is reported.
+    (the problem's failure: ``J >= failure_level`` or its predicate) with a 95 % Wilson
+    interval. A non-finite cost counts as a failure and as worse than any prediction;
+    their number is reported.
     """
-    costs = stress_costs(problem, design, key, n, batch, sharding)
+    costs, failed = stress_costs(problem, design, key, n, batch, sharding)
     nonfinite = ~np.isfinite(costs)
     worst = np.where(nonfinite, np.inf, costs)
     report: dict[str, Any] = {
@@ -103,7 +106,7 @@ def stress_test(
         },
     }
     if predicted_failures is not None:
-        pred = np.asarray(jax.vmap(lambda y: problem.cost(design, y))(predicted_failures), dtype=np.float64)
+        pred = np.asarray(jax.vmap(lambda y: problem.value(design, y))(predicted_failures), dtype=np.float64)
         pred_worst = float(np.max(np.where(np.isfinite(pred), pred, np.inf)))
         report["predicted"] = {
             "count": int(pred.size),
@@ -112,11 +115,11 @@ def stress_test(
             "max": pred_worst,
         }
         report["p_worse_than_predicted"] = float(np.mean(worst > pred_worst))
-    level = problem.failure_level
-    if level is not None:
-        fails = int(np.sum(nonfinite | (costs >= level)))
+    if problem.defines_failure:
+        fails = int(np.sum(failed))
         lo, hi = wilson_interval(fails, n)
-        report["failure_level"] = float(level)
+        report["failure_level"] = None if problem.failure_level is None else float(problem.failure_level)
+        report["failure_predicate"] = problem.failure_fn is not None
         report["failure_rate"] = fails / n
         report["failure_rate_ci95"] = [lo, hi]
     return report

@@ -45,10 +45,10 @@ WORKER = textwrap.dedent(
     mesh = sharding.make_mesh(n_dev)
     spec = sharding.chain_sharding(mesh) if mesh is not None else None
     batch = args["samples"]
-    t0 = time.perf_counter(); costs = stress_costs(sc.problem, design, key, batch, batch=batch, sharding=spec); first = time.perf_counter() - t0
+    t0 = time.perf_counter(); costs, _ = stress_costs(sc.problem, design, key, batch, batch=batch, sharding=spec); first = time.perf_counter() - t0
     times = []
     for _ in range(args["repeats"]):
-        t0 = time.perf_counter(); costs = stress_costs(sc.problem, design, key, batch, batch=batch, sharding=spec); times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter(); costs, _ = stress_costs(sc.problem, design, key, batch, batch=batch, sharding=spec); times.append(time.perf_counter() - t0)
     stress_s = statistics.median(times)
     eng = Engine(sc.problem, sc.config)
     state = eng.init(key); test = eng.test_set(key)

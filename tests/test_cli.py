@@ -184,9 +184,11 @@ def test_stress_test_is_batch_independent_and_reports_correctly():
     sc = mr.scenarios.load("toy-gaussian")
     design = jnp.array([0.5, -0.5])
     key = jax.random.key(11)
-    c1 = stress_costs(sc.problem, design, key, 1000, batch=128)
-    c2 = stress_costs(sc.problem, design, key, 1000, batch=1000)
+    c1, f1 = stress_costs(sc.problem, design, key, 1000, batch=128)
+    c2, f2 = stress_costs(sc.problem, design, key, 1000, batch=1000)
     np.testing.assert_array_equal(c1, c2)
+    np.testing.assert_array_equal(f1, f2)
+    np.testing.assert_array_equal(f1, c1 >= sc.problem.failure_level)
     failures = jnp.array([[3.0, 0.0], [0.0, 0.0]])
     rep = stress_test(sc.problem, design, key, n=1000, batch=300, predicted_failures=failures)
     worst = float(sc.problem.cost(design, failures[0]))
@@ -208,6 +210,32 @@ def test_stress_test_counts_nonfinite_costs_as_failures():
     assert rep["nonfinite"] > 400  # P(y > 1) = 0.159
     assert rep["failure_rate"] == pytest.approx(rep["nonfinite"] / 4000)
     assert rep["observed"]["max"] == float("inf")
+
+
+def test_failure_predicate_replaces_the_level_in_stress_tests_and_history():
+    # J = y0 (level 1.5 alone would give P = 0.067), but the predicate says "fails when |y1| > 1" (P = 0.317);
+    # with has_aux the predicate reads the simulation's outputs, not the cost.
+    problem = mr.Problem(
+        cost=lambda x, y: (y[0] + 0.0 * x[0], {"y1": y[1]}),
+        has_aux=True,
+        failure_fn=lambda J, out: jnp.abs(out["y1"]) > 1.0,
+        design_prior=mr.priors.Normal(0, 1, (1,)),
+        failure_prior=mr.priors.Normal(0, 1, (2,)),
+        failure_level=1.5,
+    )
+    n = 20_000
+    costs, failed = stress_costs(problem, jnp.zeros(1), jax.random.key(3), n, batch=5000)
+    rep = stress_test(problem, jnp.zeros(1), jax.random.key(3), n=n, batch=5000)
+    p = 2 * 0.15865525393145707  # P(|N(0,1)| > 1)
+    se = (p * (1 - p) / n) ** 0.5
+    assert abs(rep["failure_rate"] - p) < 4 * se
+    assert rep["failure_rate"] == pytest.approx(failed.mean())
+    assert rep["failure_predicate"] is True
+    # the level alone would give a different rate: the predicate is what is used
+    assert abs(np.mean(costs >= 1.5) - rep["failure_rate"]) > 10 * se
+    # the engine's history uses the same predicate
+    result = mr.predict_and_repair(problem, jax.random.key(0), rounds=2, substeps=2, n_designs=2, n_failures=2, test_samples=4000, step_size_design=1e-3, step_size_failure=1e-3)
+    assert abs(result.history["test_failure_rate"][-1] - p) < 4 * (p * (1 - p) / 4000) ** 0.5
 
 
 def test_wilson_interval():
