@@ -10,10 +10,11 @@ The engine sees nothing else of a system. A scenario (or a user) builds a
 ...     failure_level=2.0,                                       # J >= 2 is a failure
 ... )
 
-A failure is ``J >= failure_level`` unless the problem states its own predicate: with
+A failure is ``J >= failure_level`` unless the problem states its own: with
 ``has_aux=True`` the cost returns ``(J, outputs)`` (any PyTree of simulation outputs)
-and ``failure_fn(J, outputs) -> bool`` decides, e.g. "some hider's closest approach
-exceeds the sensing range". A non-finite cost is always a failure.
+and ``failure_fn(J, outputs)`` decides, e.g. "some hider's closest approach exceeds
+the sensing range". It returns a *margin* (a float; failure iff ``>= 0``, so
+estimators can climb towards it) or a boolean. A non-finite cost is always a failure.
 """
 
 from __future__ import annotations
@@ -50,9 +51,11 @@ class Problem:
       failure_level: ``J >= failure_level`` counts as a failure in histories,
         stress tests and estimators (``None`` and no ``failure_fn``: no failure rate
         is reported).
-      failure_fn: optional predicate ``(J, outputs) -> bool`` replacing
-        ``J >= failure_level`` (``outputs`` is ``None`` unless ``has_aux``). The
-        level, if also given, stays the cost scale the failure is read on in tables.
+      failure_fn: optional ``(J, outputs) -> margin`` replacing ``J >= failure_level``
+        (``outputs`` is ``None`` unless ``has_aux``): a float margin, failure iff
+        ``>= 0`` (e.g. the largest closest approach minus the sensing range), or a
+        boolean (True = failure). The level, if also given, stays the cost scale on
+        which tables read the failure.
       has_aux: ``cost`` returns ``(J, outputs)``; the samplers use ``J`` only.
       name: for logs and results.
       cost_scale: the cost enters both posteriors multiplied by this factor (the
@@ -91,14 +94,28 @@ class Problem:
         """Whether a failure is defined (a level or a predicate)."""
         return self.failure_fn is not None or self.failure_level is not None
 
+    def margin(self, cost: jax.Array, outputs: PyTree = None) -> jax.Array:
+        """The failure margin of an evaluated pair: failure iff ``>= 0`` (float32).
+
+        ``J - failure_level`` by default; ``failure_fn``'s value when it returns a float;
+        +1 / -1 for a boolean ``failure_fn``; NaN when no failure is defined. A
+        non-finite cost has margin +inf.
+        """
+        if self.failure_fn is not None:
+            m = jnp.asarray(self.failure_fn(cost, outputs))
+            m = jnp.where(m, 1.0, -1.0) if m.dtype == jnp.bool_ else m
+        elif self.failure_level is not None:
+            m = cost - self.failure_level
+        else:
+            m = jnp.full(jnp.shape(cost), jnp.nan)
+        m = jnp.asarray(m, jnp.float32)
+        return jnp.where(jnp.isfinite(cost), m, jnp.inf)
+
     def failed(self, cost: jax.Array, outputs: PyTree = None) -> jax.Array:
         """The failure predicate on an evaluated cost (non-finite costs always fail)."""
-        bad = ~jnp.isfinite(cost)
-        if self.failure_fn is not None:
-            return bad | jnp.asarray(self.failure_fn(cost, outputs), bool)
-        if self.failure_level is None:
-            return bad
-        return bad | (cost >= self.failure_level)
+        if not self.defines_failure:
+            return ~jnp.isfinite(cost)
+        return self.margin(cost, outputs) >= 0
 
     def evaluate(self, x: PyTree, y: PyTree) -> tuple[jax.Array, jax.Array]:
         """``(J, failed)`` for one pair, simulating once."""
