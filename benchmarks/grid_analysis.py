@@ -195,12 +195,26 @@ def main(argv=None):
                 q = quench_demo(folder, seed=int(r["seed"]))
                 demos.append(q)
                 print("quench demo:", json.dumps(q), flush=True)
-    keys = ["pred_worst", "mode_cost", "observed_q50", "p_worse", "p_worse_noviol", "p_worse_viol", "p_nonconverged", "p_any_violation", "pred_n_violating", "pred_min_line_state", "pred_mean_dist_from_mode"]
+    keys = [
+        "pred_worst",
+        "mode_cost",
+        "observed_q50",
+        "p_worse",
+        "p_worse_noviol",
+        "p_worse_viol",
+        "p_nonconverged",
+        "p_any_violation",
+        "pred_n_violating",
+        "pred_min_line_state",
+        "pred_mean_dist_from_mode",
+    ]
     lines = ["| method | " + " | ".join(keys) + " | P(J > pred + 0.01) |", "|---|" + "---|" * (len(keys) + 1)]
     per_method = {}
     for method in dict.fromkeys(r["method"] for r in rows):
         sel = [r for r in rows if r["method"] == method]
-        agg = {k: (float(np.mean([r[k] for r in sel])), float(np.min([r[k] for r in sel])), float(np.max([r[k] for r in sel]))) for k in keys}
+        agg = {
+            k: (float(np.mean([r[k] for r in sel])), float(np.min([r[k] for r in sel])), float(np.max([r[k] for r in sel]))) for k in keys
+        }
         m01 = [r["p_worse_by"]["0.01"] for r in sel]
         agg["p_worse_by_0.01"] = (float(np.mean(m01)), float(np.min(m01)), float(np.max(m01)))
         per_method[method] = agg

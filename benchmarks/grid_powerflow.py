@@ -64,7 +64,11 @@ def main(argv=None):
     from mjx_robust.grid.reference import operating_case, runpf_quiet
     from mjx_robust.scenarios.grid import case_data
 
-    report = {"dtype": "float64" if args.x64 else "float32", "machine": f"{platform.node()} CPU ({jax.devices()[0].device_kind})", "cases": {}}
+    report = {
+        "dtype": "float64" if args.x64 else "float32",
+        "machine": f"{platform.node()} CPU ({jax.devices()[0].device_kind})",
+        "cases": {},
+    }
     for name in ("case14", "case57"):
         case = case_data(name)
         net = load_case(case, name)
@@ -82,7 +86,9 @@ def main(argv=None):
         for i, off in enumerate(outages):
             res, ok = runpf_quiet(operating_case(case, net, states[i]))
             if not ok or not bool(ours.converged[i]):
-                (both_failed if ok == bool(ours.converged[i]) else disagree).append([int(net.bus_ids[net.line_from[l]]) * 1000 + int(net.bus_ids[net.line_to[l]]) for l in off])
+                (both_failed if ok == bool(ours.converged[i]) else disagree).append(
+                    [int(net.bus_ids[net.line_from[l]]) * 1000 + int(net.bus_ids[net.line_to[l]]) for l in off]
+                )
                 continue
             b = net.slack
             err["vm"] = max(err["vm"], float(np.max(np.abs(ours.vm[i] - res["bus"][:, BUS.VM]))))

@@ -41,8 +41,8 @@ def main(argv=None):
 
     from mjx_robust import results as io
     from mjx_robust.runner import STRESS_KEY_SALT, load_run
-    from mjx_robust.stress import stress_costs
     from mjx_robust.scenarios.grid import dispatch_problem
+    from mjx_robust.stress import stress_costs
 
     rows = []
     for method in args.methods.split(","):
@@ -67,7 +67,9 @@ def main(argv=None):
                 {
                     "method": method,
                     "seed": summary["seed"],
-                    "predicted_worst": float("inf") if stress["predicted"]["max"] is None else stress["predicted"]["max"],  # null: a predicted failure without a power-flow solution
+                    "predicted_worst": float("inf")
+                    if stress["predicted"]["max"] is None
+                    else stress["predicted"]["max"],  # null: a predicted failure without a power-flow solution
                     "observed_worst": worst,
                     "observed_worst_finite": finite_worst,
                     "p_observed_worse": stress["p_worse_than_predicted"],
@@ -86,7 +88,18 @@ def main(argv=None):
     if not rows:
         print(f"no finished, stress-tested runs under {args.runs}/{args.scenario}", file=sys.stderr)
         return 1
-    keys = ["predicted_worst", "observed_q99", "observed_worst_finite", "nonfinite", "p_observed_worse", "generation_cost", "mode_violation_pu", "failure_rate", "test_cost_final", "wall_time_s"]
+    keys = [
+        "predicted_worst",
+        "observed_q99",
+        "observed_worst_finite",
+        "nonfinite",
+        "p_observed_worse",
+        "generation_cost",
+        "mode_violation_pu",
+        "failure_rate",
+        "test_cost_final",
+        "wall_time_s",
+    ]
     lines = [
         f"| method | seeds | {' | '.join(keys)} |",
         "|---|---|" + "---|" * len(keys),
@@ -94,7 +107,9 @@ def main(argv=None):
     per_method = {}
     for method in dict.fromkeys(r["method"] for r in rows):
         sel = [r for r in rows if r["method"] == method]
-        agg = {k: (float(np.mean([r[k] for r in sel])), float(np.min([r[k] for r in sel])), float(np.max([r[k] for r in sel]))) for k in keys}
+        agg = {
+            k: (float(np.mean([r[k] for r in sel])), float(np.min([r[k] for r in sel])), float(np.max([r[k] for r in sel]))) for k in keys
+        }
         per_method[method] = agg
         cells = [f"{m:.4g} [{lo:.4g}, {hi:.4g}]" for m, lo, hi in agg.values()]
         lines.append(f"| {method} | {len(sel)} | " + " | ".join(cells) + " |")

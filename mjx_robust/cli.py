@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any, Sequence
+from collections.abc import Sequence
 
 from mjx_robust.errors import MjxRobustError
 
@@ -50,7 +50,15 @@ def _cmd_list(args) -> int:
         try:
             sc = item.build()
             dx, dy = sc.problem.dims()
-            rows.append((item.name, str(dx), str(dy), f"{sc.problem.failure_level:g}" if sc.problem.failure_level is not None else "-", item.description))
+            rows.append(
+                (
+                    item.name,
+                    str(dx),
+                    str(dy),
+                    f"{sc.problem.failure_level:g}" if sc.problem.failure_level is not None else "-",
+                    item.description,
+                )
+            )
         except Exception as exc:  # a scenario that cannot build still shows, with why
             rows.append((item.name, "?", "?", "?", f"(cannot build: {exc})"))
     if args.json:
@@ -123,7 +131,10 @@ def _cmd_validate(args) -> int:
 
     report = validate_run(args.run_dir, backend=args.backend, samples=args.samples, seed=args.seed)
     shown = {k: v for k, v in report.items() if isinstance(v, (int, float, str)) and k not in ("scenario", "method")}
-    print(f"validation of {args.run_dir} on {args.backend}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
+    print(
+        f"validation of {args.run_dir} on {args.backend}: "
+        + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items())
+    )
     return 0
 
 
@@ -164,7 +175,9 @@ class _progress_bar:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="mjx-robust", description="Predict how a system fails and repair its design (sampling on differentiable simulators).")
+    parser = _Parser(
+        prog="mjx-robust", description="Predict how a system fails and repair its design (sampling on differentiable simulators)."
+    )
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     sub.required = True
 
@@ -178,7 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--seed", type=int, default=0)
     p_run.add_argument("--out", required=True, help="run folder")
     p_run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key or scenario parameter (repeatable)")
-    p_run.add_argument("--resume", action="store_true", help="continue an interrupted run in --out (starts one if --out is empty or absent; a finished run is reported, not rerun)")
+    p_run.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run in --out (starts one if --out is empty or absent; a finished run is reported, not rerun)",
+    )
     p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
     p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -10,7 +10,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from mjx_robust.errors import ConfigError
 
@@ -95,7 +96,7 @@ class RunConfig:
         hints = typing.get_type_hints(cls)
         return hints[name]
 
-    def replace(self, **overrides: Any) -> "RunConfig":
+    def replace(self, **overrides: Any) -> RunConfig:
         """A copy with ``overrides`` applied; values may be strings (parsed by field type)."""
         fields = self.field_names()
         values = {}
@@ -109,7 +110,7 @@ class RunConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "RunConfig":
+    def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
         return cls().replace(**dict(data))
 
 

@@ -40,9 +40,9 @@ exactly the numbers an uninterrupted run draws.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
-from typing import Any, Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -477,7 +477,9 @@ def predict_and_repair(problem: Problem, key: jax.Array, config: RunConfig | Non
     return Engine(problem, _config(config, overrides)).run(key, callback=callback)
 
 
-def predict_failures(problem: Problem, design: PyTree, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides) -> RunResult:
+def predict_failures(
+    problem: Problem, design: PyTree, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides
+) -> RunResult:
     """Sample failures ``y ~ p(y | x)`` for one fixed design (no repair).
 
     Runs ``rounds`` x ``substeps`` steps of the configured method's failure kernel
@@ -491,7 +493,9 @@ def predict_failures(problem: Problem, design: PyTree, key: jax.Array, config: R
     return Engine(problem, cfg.replace(n_designs=1), mode="predict", designs=designs).run(key, callback=callback)
 
 
-def repair_design(problem: Problem, failures: PyTree, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides) -> RunResult:
+def repair_design(
+    problem: Problem, failures: PyTree, key: jax.Array, config: RunConfig | None = None, *, callback=None, **overrides
+) -> RunResult:
     """Sample designs ``x ~ p(x | y_1..n)`` against fixed failures (leading axis = n); no prediction."""
     cfg = _config(config, overrides)
     n = _leading(failures)

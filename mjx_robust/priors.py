@@ -14,7 +14,8 @@ prior only ever describes one chain.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -135,7 +136,9 @@ class Joint:
 
     def __init__(self, components: Mapping[str, Any] | Sequence[Any]):
         self.components = components
-        leaves, self._treedef = jax.tree.flatten(components, is_leaf=lambda p: isinstance(p, Prior) and not isinstance(p, (dict, list, tuple)))
+        leaves, self._treedef = jax.tree.flatten(
+            components, is_leaf=lambda p: isinstance(p, Prior) and not isinstance(p, (dict, list, tuple))
+        )
         if not leaves:
             raise ProblemError("Joint prior needs at least one component")
         for leaf in leaves:
@@ -164,6 +167,5 @@ def check_prior(prior: Any, what: str = "prior") -> None:
     for method in ("sample", "log_prob"):
         if not callable(getattr(prior, method, None)):
             raise ProblemError(
-                f"{what} {prior!r} has no callable .{method}(); a prior needs "
-                "sample(key) -> position and log_prob(position) -> scalar"
+                f"{what} {prior!r} has no callable .{method}(); a prior needs sample(key) -> position and log_prob(position) -> scalar"
             )

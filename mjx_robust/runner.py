@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import os
 import platform
-import sys
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -19,14 +19,23 @@ import numpy as np
 
 from mjx_robust import results as io
 from mjx_robust import sharding
-from mjx_robust.config import RunConfig
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.scenarios import Scenario, load
 from mjx_robust.scenarios.base import Artifacts
 from mjx_robust.stress import stress_test
 
-__all__ = ["run_scenario", "stress_test_run", "validate_run", "record_run", "load_run", "load_artifacts", "versions", "device_info", "RunFolder"]
+__all__ = [
+    "run_scenario",
+    "stress_test_run",
+    "validate_run",
+    "record_run",
+    "load_run",
+    "load_artifacts",
+    "versions",
+    "device_info",
+    "RunFolder",
+]
 
 STRESS_KEY_SALT = 0x57E55  # the stress test's samples come from fold_in(key(seed), salt)
 BEFORE_KEY_SALT = 0xBEF0  # the "before repair" prediction's key
@@ -148,9 +157,7 @@ def run_scenario(
             raise RunDirError(f"{folder.path} holds an unfinished run; pass --resume to continue it, or choose another --out")
         for key in ("scenario", "method", "seed", "overrides"):
             if stored.get(key) != request[key]:
-                raise RunDirError(
-                    f"cannot resume {folder.path}: it was started with {key}={stored.get(key)!r}, not {request[key]!r}"
-                )
+                raise RunDirError(f"cannot resume {folder.path}: it was started with {key}={stored.get(key)!r}, not {request[key]!r}")
     elif resume and folder.path.exists() and any(folder.path.iterdir()):
         raise RunDirError(f"cannot resume {folder.path}: it has no run.json")
 
@@ -173,8 +180,7 @@ def run_scenario(
         start_round = int(ck["next_round"])
         # a key added to the history after the checkpoint was written reads as NaN rounds
         history = {
-            name: ck[f"history/{name}"].tolist() if f"history/{name}" in ck else [float("nan")] * start_round
-            for name in HISTORY_KEYS
+            name: ck[f"history/{name}"].tolist() if f"history/{name}" in ck else [float("nan")] * start_round for name in HISTORY_KEYS
         }
         elapsed = float(ck["elapsed"])
     resumed_at = start_round
@@ -379,8 +385,15 @@ def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int 
     seed = int(summary["seed"]) if seed is None else int(seed)
     t0 = time.perf_counter()
     report = scenario.spec.validate(scenario, artifacts, backend, int(samples), seed)
-    report = {**report, "scenario": scenario.name, "method": summary["method"], "run_seed": int(summary["seed"]),
-              "validation_seed": seed, "backend": backend, "wall_time_s": time.perf_counter() - t0}
+    report = {
+        **report,
+        "scenario": scenario.name,
+        "method": summary["method"],
+        "run_seed": int(summary["seed"]),
+        "validation_seed": seed,
+        "backend": backend,
+        "wall_time_s": time.perf_counter() - t0,
+    }
     if _is_writer():
         io.write_json(RunFolder(path).validation, report)
     return io.jsonable(report)

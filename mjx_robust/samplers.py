@@ -29,7 +29,8 @@ not finite is rejected.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -108,9 +109,7 @@ def sanitize(logdensity_fn: LogDensity, grad_clip: float | jax.Array | None = No
         (position,), (tangent,) = primals, tangents
         value, grad = jax.value_and_grad(logdensity_fn)(position)
         grad = _repair_grad(grad, grad_clip)
-        directional = sum(
-            jnp.vdot(g, t) for g, t in zip(jax.tree.leaves(grad), jax.tree.leaves(tangent))
-        )
+        directional = sum(jnp.vdot(g, t) for g, t in zip(jax.tree.leaves(grad), jax.tree.leaves(tangent)))
         return _finite_or_neginf(value), directional.astype(value.dtype)
 
     return wrapped

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from mjx_robust.errors import ConfigError
 
@@ -82,8 +84,7 @@ def resolve_device_count(spec: str | int, sizes: Sequence[int]) -> int:
     if bad:
         fits = [c for c in range(available, 0, -1) if all(s % c == 0 for s in sizes)]
         raise ConfigError(
-            f"population size(s) {bad} not divisible by devices={wanted}; "
-            f"use a multiple of {wanted} chains or devices in {fits[:4]}"
+            f"population size(s) {bad} not divisible by devices={wanted}; use a multiple of {wanted} chains or devices in {fits[:4]}"
         )
     return wanted
 

@@ -54,7 +54,9 @@ def _batch_fn(problem: Problem, batch: int, sharding=None):
     return jax.jit(costs)
 
 
-def stress_costs(problem: Problem, design: Any, key: jax.Array, n: int, batch: int = 10_000, sharding=None) -> tuple[np.ndarray, np.ndarray]:
+def stress_costs(
+    problem: Problem, design: Any, key: jax.Array, n: int, batch: int = 10_000, sharding=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Costs ``J(design, y_i)`` and failure flags for ``n`` prior samples ``y_i``, in batches of ``batch``."""
     batch = max(1, min(batch, n))
     if sharding is not None:

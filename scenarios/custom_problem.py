@@ -66,18 +66,32 @@ def main(argv=None):
     )
     key = jax.random.key(args.seed)
     k_run, k_stress = jax.random.split(key)
-    result = mr.predict_and_repair(problem, k_run, rounds=args.rounds, substeps=10, n_designs=8, n_failures=16,
-                                   step_size_design=0.05, step_size_failure=0.02, quench_rounds=3)
+    result = mr.predict_and_repair(
+        problem,
+        k_run,
+        rounds=args.rounds,
+        substeps=10,
+        n_designs=8,
+        n_failures=16,
+        step_size_design=0.05,
+        step_size_failure=0.02,
+        quench_rounds=3,
+    )
     report = mr.stress_test(problem, result.design, k_stress, n=20_000, predicted_failures=result.failures)
-    print(json.dumps({
-        "gains": [float(v) for v in result.design],
-        "test_cost_first_round": float(result.history["test_cost_mean"][0]),
-        "test_cost_last_round": float(result.history["test_cost_mean"][-1]),
-        "predicted_worst": report["predicted"]["max"],
-        "observed_worst": report["observed"]["max"],
-        "p_worse_than_predicted": report["p_worse_than_predicted"],
-        "failure_rate": report["failure_rate"],
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "gains": [float(v) for v in result.design],
+                "test_cost_first_round": float(result.history["test_cost_mean"][0]),
+                "test_cost_last_round": float(result.history["test_cost_mean"][-1]),
+                "predicted_worst": report["predicted"]["max"],
+                "observed_worst": report["observed"]["max"],
+                "p_worse_than_predicted": report["p_worse_than_predicted"],
+                "failure_rate": report["failure_rate"],
+            },
+            indent=2,
+        )
+    )
     return 0
 
 

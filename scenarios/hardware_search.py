@@ -63,8 +63,10 @@ def main(argv=None):
         scenario.record(Artifacts(initial_plan, before.failures, after.design, after.failures, after.history))
     for name in ("initial_plan", "repaired_plan"):
         r = report[name]
-        print(f"{name:14s} predicted worst {r['predicted']['max']:+.3f}  observed q99 {r['observed']['q99']:+.3f}  "
-              f"failure rate {r['failure_rate']:.3f}")
+        print(
+            f"{name:14s} predicted worst {r['predicted']['max']:+.3f}  observed q99 {r['observed']['q99']:+.3f}  "
+            f"failure rate {r['failure_rate']:.3f}"
+        )
     print(f"predict-only {t_predict:.1f} s, predict-and-repair {t_repair:.1f} s -> {out}")
     return 0
 

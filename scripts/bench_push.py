@@ -81,13 +81,24 @@ def bench_mjx(problem, steps, sizes, modes, repeats, budget, key, grad_sizes=Non
             else:
                 estimate = 0.0
             if spent + estimate > budget:
-                print(f"budget of {budget:.0f} s: skipping {mode} at B={b} (estimated {estimate:.0f} s, {budget - spent:.0f} s left)", flush=True)
+                print(
+                    f"budget of {budget:.0f} s: skipping {mode} at B={b} (estimated {estimate:.0f} s, {budget - spent:.0f} s left)",
+                    flush=True,
+                )
                 continue
             fn = jax.jit(fns[mode])
             first, t = _timed(fn, (xs, ys), repeats)
             seen[mode] = (b, max(first - t, 0.0), t)
-            row = {"backend": "mjx", "mode": mode, "batch": b, "steps": steps, "seconds": t, "first_call_s": first,
-                   "steps_per_s": b * steps / t, "episodes_per_s": b / t}
+            row = {
+                "backend": "mjx",
+                "mode": mode,
+                "batch": b,
+                "steps": steps,
+                "seconds": t,
+                "first_call_s": first,
+                "steps_per_s": b * steps / t,
+                "episodes_per_s": b / t,
+            }
             rows.append(row)
             emit(rows)
             print(f"mjx  {mode:12s} B={b:5d}  {row['steps_per_s']:12.0f} steps/s  ({t:.4f} s/call, first call {first:.1f} s)", flush=True)
@@ -108,7 +119,9 @@ def bench_cpu(setup, problem, episodes, key):
     x = problem.design_prior.sample(kx)
     ys = np.asarray(jax.vmap(problem.failure_prior.sample)(jax.random.split(ky, episodes)), np.float64)
     plans = [np.asarray(setup.plan(x, jnp.asarray(y, jnp.float32)), np.float64) for y in ys]
-    accurate = CpuSettings(timestep=float(p["cpu_timestep"]), iterations=int(p["cpu_iterations"]), ls_iterations=int(p["cpu_ls_iterations"]))
+    accurate = CpuSettings(
+        timestep=float(p["cpu_timestep"]), iterations=int(p["cpu_iterations"]), ls_iterations=int(p["cpu_ls_iterations"])
+    )
     rows = []
     for label, settings in (("mjx_settings", CpuSettings.like_mjx()), ("accurate_settings", accurate)):
         t0 = time.perf_counter()
@@ -120,9 +133,19 @@ def bench_cpu(setup, problem, episodes, key):
             res = run_cpu_episode(ep, model, plan, ObjectParams(*y[:5]))
             steps += int(round(ep.controller.duration / res.timestep))
         t_ctrl = time.perf_counter() - t0
-        rows.append({"backend": "mujoco_cpu", "mode": f"episode_python_controller_{label}", "batch": 1, "steps": steps,
-                     "timestep": float(models[0].opt.timestep), "seconds": t_ctrl, "steps_per_s": steps / t_ctrl,
-                     "episodes_per_s": episodes / t_ctrl, "model_compile_s_per_object": t_compile / episodes})
+        rows.append(
+            {
+                "backend": "mujoco_cpu",
+                "mode": f"episode_python_controller_{label}",
+                "batch": 1,
+                "steps": steps,
+                "timestep": float(models[0].opt.timestep),
+                "seconds": t_ctrl,
+                "steps_per_s": steps / t_ctrl,
+                "episodes_per_s": episodes / t_ctrl,
+                "model_compile_s_per_object": t_compile / episodes,
+            }
+        )
         model = models[0]
         data = mujoco.MjData(model)
         data.qpos[:] = np.asarray(setup.scene.initial_qpos(ObjectParams(*ys[0][:5])), float)
@@ -131,8 +154,17 @@ def bench_cpu(setup, problem, episodes, key):
         for _ in range(n_raw):
             mujoco.mj_step(model, data)
         t_raw = time.perf_counter() - t0
-        rows.append({"backend": "mujoco_cpu", "mode": f"mj_step_only_{label}", "batch": 1, "steps": n_raw,
-                     "timestep": float(model.opt.timestep), "seconds": t_raw, "steps_per_s": n_raw / t_raw})
+        rows.append(
+            {
+                "backend": "mujoco_cpu",
+                "mode": f"mj_step_only_{label}",
+                "batch": 1,
+                "steps": n_raw,
+                "timestep": float(model.opt.timestep),
+                "seconds": t_raw,
+                "steps_per_s": n_raw / t_raw,
+            }
+        )
     for r in rows:
         print(f"cpu  {r['mode']:44s} {r['steps_per_s']:12.0f} steps/s", flush=True)
     return rows
@@ -144,7 +176,9 @@ def main(argv=None) -> int:
     from mjx_robust.runner import device_info, versions
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", default=None, help="batch sizes, comma-separated (default: 1,4,16,64 on CPU; 1,4,16,64,256,1024,4096 on GPU)")
+    ap.add_argument(
+        "--sizes", default=None, help="batch sizes, comma-separated (default: 1,4,16,64 on CPU; 1,4,16,64,256,1024,4096 on GPU)"
+    )
     ap.add_argument("--modes", default="forward,grad_design,grad_all")
     ap.add_argument("--grad-sizes", default=None, help="batch sizes for the gradient modes (default: all of --sizes)")
     ap.add_argument("--repeats", type=int, default=3)
@@ -166,12 +200,23 @@ def main(argv=None) -> int:
     problem = make_problem(params)
     steps = setup.episode.n_steps
     key = jax.random.key(0)
-    print(f"push-franka bench on {platform} ({jax.devices()[0].device_kind}); {steps} steps of {setup.episode.timestep} s per episode", flush=True)
+    print(
+        f"push-franka bench on {platform} ({jax.devices()[0].device_kind}); {steps} steps of {setup.episode.timestep} s per episode",
+        flush=True,
+    )
     out = Path(args.out or os.environ.get("OUT") or Path(__file__).resolve().parents[1] / "benchmarks")
     path = out / f"bench_push_{platform}.json"
-    report = {"scenario": "push-franka", "params": params, "steps_per_episode": steps, "timestep": setup.episode.timestep,
-              "device": device_info(), "versions": versions(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-              "command": " ".join(sys.argv), "rows": []}
+    report = {
+        "scenario": "push-franka",
+        "params": params,
+        "steps_per_episode": steps,
+        "timestep": setup.episode.timestep,
+        "device": device_info(),
+        "versions": versions(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "command": " ".join(sys.argv),
+        "rows": [],
+    }
 
     def emit(rows_so_far):  # rewritten after every row, so a run stopped by a timeout keeps what it measured
         results.write_json(path, {**report, "rows": list(rows_so_far)})
@@ -181,12 +226,15 @@ def main(argv=None) -> int:
     if args.cpu_episodes > 0:  # first: cheap, and the reference the MJX rows are compared with
         rows += bench_cpu(setup, problem, args.cpu_episodes, key)
         emit(rows)
-    rows += bench_mjx(problem, steps, sizes, modes, args.repeats, args.budget_s, key, grad_sizes=grad_sizes,
-                      emit=lambda mjx_rows: emit(rows + mjx_rows))
+    rows += bench_mjx(
+        problem, steps, sizes, modes, args.repeats, args.budget_s, key, grad_sizes=grad_sizes, emit=lambda mjx_rows: emit(rows + mjx_rows)
+    )
     emit(rows)
     print("\n| backend | mode | batch | steps/s | s/call |\n|---|---|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['backend']} | {r['mode']} | {r['batch']} | {r['steps_per_s']:.0f} | {r['seconds'] if r['backend'] == 'mujoco_cpu' else r['seconds']:.4f} |")
+        print(
+            f"| {r['backend']} | {r['mode']} | {r['batch']} | {r['steps_per_s']:.0f} | {r['seconds'] if r['backend'] == 'mujoco_cpu' else r['seconds']:.4f} |"
+        )
     print(f"\nwrote {path}")
     return 0
 

@@ -85,16 +85,25 @@ def main(argv=None):
             from mjx_robust.xla_cpu import cpu_xla_flags
 
             env["XLA_FLAGS"] = cpu_xla_flags(f"{flags} --xla_force_host_platform_device_count={n}")
-        spec = {"devices": n, "scenario": args.scenario, "overrides": overrides, "samples": args.samples,
-                "chains": args.chains, "repeats": args.repeats}
-        proc = subprocess.run([sys.executable, "-c", WORKER, json.dumps(spec)], env=env, capture_output=True, text=True,
-                              cwd=ROOT, timeout=1800)
+        spec = {
+            "devices": n,
+            "scenario": args.scenario,
+            "overrides": overrides,
+            "samples": args.samples,
+            "chains": args.chains,
+            "repeats": args.repeats,
+        }
+        proc = subprocess.run(
+            [sys.executable, "-c", WORKER, json.dumps(spec)], env=env, capture_output=True, text=True, cwd=ROOT, timeout=1800
+        )
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)
             return 1
         rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     base = rows[0]
-    print(f"scenario {args.scenario}, {args.samples} stress samples, {args.chains}+{args.chains} chains, platform {args.platform} ({base['device_kind']})")
+    print(
+        f"scenario {args.scenario}, {args.samples} stress samples, {args.chains}+{args.chains} chains, platform {args.platform} ({base['device_kind']})"
+    )
     print(f"{'devices':>8} {'stress s':>10} {'speed-up':>9} {'eff.':>6} {'round s':>10} {'speed-up':>9} {'eff.':>6} {'agrees':>7}")
     for r in rows:
         s_up = base["stress_s"] / r["stress_s"]
@@ -105,14 +114,27 @@ def main(argv=None):
             abs(r["costs_checksum"] - base["costs_checksum"]) <= 1e-4 * max(1.0, abs(base["costs_checksum"]))
             and abs(r["test_cost_mean"] - base["test_cost_mean"]) <= 1e-4 * max(1.0, abs(base["test_cost_mean"]))
         )
-        print(f"{r['devices']:>8} {r['stress_s']:>10.3f} {s_up:>9.2f} {s_up / r['devices']:>6.2f} {r['round_s']:>10.3f} "
-              f"{r_up:>9.2f} {r_up / r['devices']:>6.2f} {str(r['agrees_with_one_device']):>7}")
+        print(
+            f"{r['devices']:>8} {r['stress_s']:>10.3f} {s_up:>9.2f} {s_up / r['devices']:>6.2f} {r['round_s']:>10.3f} "
+            f"{r_up:>9.2f} {r_up / r['devices']:>6.2f} {str(r['agrees_with_one_device']):>7}"
+        )
     from mjx_robust import results as io
     from mjx_robust.runner import versions
 
     out = Path(args.json) if args.json else ROOT / "benchmarks" / f"bench_sharding_{args.platform}.json"
-    io.write_json(out, {"scenario": args.scenario, "overrides": overrides, "samples": args.samples, "chains": args.chains,
-                        "platform": args.platform, "host_cpus": os.cpu_count(), "versions": versions(), "rows": rows})
+    io.write_json(
+        out,
+        {
+            "scenario": args.scenario,
+            "overrides": overrides,
+            "samples": args.samples,
+            "chains": args.chains,
+            "platform": args.platform,
+            "host_cpus": os.cpu_count(),
+            "versions": versions(),
+            "rows": rows,
+        },
+    )
     print(f"wrote {out}")
     return 0
 

@@ -164,7 +164,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu", action="append", default=[], metavar="JOBSPEC")
     ap.add_argument("--gpu", action="append", default=[], metavar="JOBSPEC")
     ap.add_argument("--gpu-cmd", action="append", default=[], metavar="CMD", help="a shell command for the GPU lane (after the --gpu runs)")
-    ap.add_argument("--gpu-first", action="append", default=[], metavar="CMD", help="a shell command for the GPU lane (before the --gpu runs)")
+    ap.add_argument(
+        "--gpu-first", action="append", default=[], metavar="CMD", help="a shell command for the GPU lane (before the --gpu runs)"
+    )
     ap.add_argument("--stress", type=int, default=100_000, help="stress-test samples for every finished run (0 = none)")
     ap.add_argument("--stress-extra", action="append", default=[], metavar="DIR=N", help="also stress-test this run folder with N samples")
     args = ap.parse_args(argv)
@@ -215,7 +217,11 @@ def main(argv=None) -> int:
         logf = open(runs / "_logs" / "stress.log", "ab")
         stress = subprocess.Popen(
             [sys.executable, "-c", STRESS_WORKER, str(runs), str(max(args.stress, 1)), str(stop_file), *args.stress_extra],
-            env=gpu_env, stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
+            env=gpu_env,
+            stdout=logf,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+            start_new_session=True,
         )
         log(f"stress lane started ({args.stress} samples per finished run)")
 

@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mjx_robust import results as io  # noqa: E402
-from mjx_robust.cli import parse_sets  # noqa: E402
 from mjx_robust import scenarios  # noqa: E402
+from mjx_robust.cli import parse_sets  # noqa: E402
 from mjx_robust.engine import HISTORY_KEYS, Engine, _tree_index  # noqa: E402
 from mjx_robust.f16 import policy  # noqa: E402
 from mjx_robust.priors import sample_n  # noqa: E402
@@ -89,7 +89,9 @@ def cmd_steps(args):
     print(f"  mean_j J              median {np.median(j0):8.3f}")
     print(f"  |grad|                median {np.median(gnorm):8.3f}  (min {gnorm.min():.3g}, max {gnorm.max():.3g})")
     print(f"  dJ drift  x - tau g   median {np.median(out['drift_dJ']):8.4f}  (linear -tau|g|^2: {np.median(out['linear_drift_dJ']):.4f})")
-    print(f"  dJ noise  sqrt(2tau)xi median {np.median(out['noise_dJ_mean']):8.4f} +- {np.median(out['noise_dJ_std']):.4f} (std over draws)")
+    print(
+        f"  dJ noise  sqrt(2tau)xi median {np.median(out['noise_dJ_mean']):8.4f} +- {np.median(out['noise_dJ_std']):.4f} (std over draws)"
+    )
     print(f"  d log prior (noise)   median {np.median(out['noise_dlogprior_mean']):8.4f}")
     if args.json:
         io.write_json(args.json, out)
@@ -110,7 +112,10 @@ def cmd_run(args):
     init_best = _tree_index(state.designs, 0)
     init_costs = np.asarray(evaluate(init_best, eval_ys))
     print(f"{args.name}: {parse_sets(args.set or [])}", flush=True)
-    print(f"  initial chain 0 on {args.eval} fresh samples: mean J {init_costs.mean():.3f}, failure rate {np.mean(init_costs >= problem.failure_level):.3f}", flush=True)
+    print(
+        f"  initial chain 0 on {args.eval} fresh samples: mean J {init_costs.mean():.3f}, failure rate {np.mean(init_costs >= problem.failure_level):.3f}",
+        flush=True,
+    )
     for k in range(n):
         state, row = engine.step(state, key, k, test_ys)
         for name in HISTORY_KEYS:
@@ -149,8 +154,10 @@ def cmd_run(args):
         flush=True,
     )
     print(
-        "  final chains: mean J " + " ".join(f"{v:.2f}" for v in out["final_chains_eval"]["mean"])
-        + " | failure rate " + " ".join(f"{v:.2f}" for v in out["final_chains_eval"]["failure_rate"]),
+        "  final chains: mean J "
+        + " ".join(f"{v:.2f}" for v in out["final_chains_eval"]["mean"])
+        + " | failure rate "
+        + " ".join(f"{v:.2f}" for v in out["final_chains_eval"]["failure_rate"]),
         flush=True,
     )
     path = Path(args.json) if args.json else ROOT / "benchmarks" / "f16_diag" / f"{args.name}.json"

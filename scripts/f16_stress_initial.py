@@ -55,10 +55,12 @@ def main() -> None:
         rep["wall_time_s"] = time.perf_counter() - t0
         rep["threshold_ft"] = float(policy.threshold_ft(design, f16_scenario.settings(scenario.params)[1]))
         reports[folder.name] = rep
-        print(f"{folder.name}: initial design failure rate {rep['failure_rate']:.4f} "
-              f"(95% CI {rep['failure_rate_ci95'][0]:.4f}-{rep['failure_rate_ci95'][1]:.4f}), "
-              f"observed worst {rep['observed']['max']:.2f}, predicted worst {rep.get('predicted', {}).get('max', float('nan')):.2f}",
-              flush=True)
+        print(
+            f"{folder.name}: initial design failure rate {rep['failure_rate']:.4f} "
+            f"(95% CI {rep['failure_rate_ci95'][0]:.4f}-{rep['failure_rate_ci95'][1]:.4f}), "
+            f"observed worst {rep['observed']['max']:.2f}, predicted worst {rep.get('predicted', {}).get('max', float('nan')):.2f}",
+            flush=True,
+        )
 
     # the reference GCAS alone: the residual's output layer set to zero
     from mjx_robust.scenarios import load
@@ -70,8 +72,10 @@ def main() -> None:
     rep = stress_test(scenario.problem, policy.zero_residual_design(pol), key, n=args.samples, batch=args.batch)
     rep["wall_time_s"] = time.perf_counter() - t0
     reports["gcas-only"] = rep
-    print(f"reference GCAS alone: failure rate {rep['failure_rate']:.4f} "
-          f"(95% CI {rep['failure_rate_ci95'][0]:.4f}-{rep['failure_rate_ci95'][1]:.4f}), observed worst {rep['observed']['max']:.2f}")
+    print(
+        f"reference GCAS alone: failure rate {rep['failure_rate']:.4f} "
+        f"(95% CI {rep['failure_rate_ci95'][0]:.4f}-{rep['failure_rate_ci95'][1]:.4f}), observed worst {rep['observed']['max']:.2f}"
+    )
     io.write_json(args.out, {"samples": args.samples, "reports": reports})
     print(f"wrote {args.out}")
 

@@ -98,8 +98,10 @@ def main(argv=None):
             per_seed = {s: first_round_below(rounds, c[:length], args.target) for s, c in zip(seeds, curves)}
             entry["round_reaching_target"] = per_seed
             entry["round_mean_curve_reaches_target"] = first_round_below(rounds, mean, args.target)
-            print(f"{method}: mean curve reaches {args.metric} <= {args.target:g} at round "
-                  f"{entry['round_mean_curve_reaches_target']}; per seed {per_seed}; final mean {mean[-1]:.4g}")
+            print(
+                f"{method}: mean curve reaches {args.metric} <= {args.target:g} at round "
+                f"{entry['round_mean_curve_reaches_target']}; per seed {per_seed}; final mean {mean[-1]:.4g}"
+            )
         else:
             print(f"{method}: final mean {mean[-1]:.4g} (min {lo[-1]:.4g}, max {hi[-1]:.4g}) over {len(curves)} seeds")
         report["methods"][method] = entry

@@ -66,8 +66,18 @@ def main(argv=None) -> int:
 
     setup = make_push({})
     p, pol = setup.params, setup.policy
-    ranges = np.array([pol.z_max - pol.z_min, pol.f_max - pol.f_min, p["height_high"] - p["height_low"], p["radius_high"] - p["radius_low"],
-                       p["mass_high"] - p["mass_low"], p["friction_high"] - p["friction_low"], 0.8 * p["height_high"]], np.float32)
+    ranges = np.array(
+        [
+            pol.z_max - pol.z_min,
+            pol.f_max - pol.f_min,
+            p["height_high"] - p["height_low"],
+            p["radius_high"] - p["radius_low"],
+            p["mass_high"] - p["mass_low"],
+            p["friction_high"] - p["friction_low"],
+            0.8 * p["height_high"],
+        ],
+        np.float32,
+    )
     ep = setup.episode
 
     def cost(v):
@@ -96,9 +106,17 @@ def main(argv=None) -> int:
     from mjx_robust.push.episode import Outcome, cost_from_outcome
 
     j = cost_from_outcome(Outcome(out[:, 0], out[:, 1]), ep.task).reshape(n_case, n_in, 2 + k)
-    report = {"rel_step": args.rel_step, "window": args.window, "points": k, "ranges": dict(zip(NAMES, ranges.tolist())),
-              "device": device_info(), "versions": versions(), "grad_seconds_with_compile": t_grad, "forward_seconds_with_compile": t_fwd,
-              "cases": []}
+    report = {
+        "rel_step": args.rel_step,
+        "window": args.window,
+        "points": k,
+        "ranges": dict(zip(NAMES, ranges.tolist())),
+        "device": device_info(),
+        "versions": versions(),
+        "grad_seconds_with_compile": t_grad,
+        "forward_seconds_with_compile": t_fwd,
+        "cases": [],
+    }
     print(f"{'case':>4} {'input':>6} {'J':>7} {'autodiff':>10} {'central':>10} {'lsq':>10} {'theil-sen':>10}  (per unit of the input)")
     for c in range(n_case):
         entry = {"inputs": dict(zip(NAMES, CASES[c].tolist())), "cost": values[c], "derivatives": {}}
@@ -110,8 +128,7 @@ def main(argv=None) -> int:
             lsq = float(np.polyfit(xs, ys, 1)[0])
             ts = _theil_sen(xs, ys)
             ad = grads[c, i]
-            entry["derivatives"][NAMES[i]] = {"autodiff": ad, "central": central, "lsq": lsq, "theil_sen": ts,
-                                              "j_window": ys.tolist()}
+            entry["derivatives"][NAMES[i]] = {"autodiff": ad, "central": central, "lsq": lsq, "theil_sen": ts, "j_window": ys.tolist()}
             print(f"{c:4d} {NAMES[i]:>6} {values[c]:7.3f} {ad:10.3g} {central:10.3g} {lsq:10.3g} {ts:10.3g}")
         report["cases"].append(entry)
 
@@ -123,10 +140,15 @@ def main(argv=None) -> int:
             if scale > 0.02:  # J changes by > 0.02 across the input's range at this slope
                 agree.append(np.sign(d["autodiff"]) == np.sign(d["theil_sen"]))
                 ratios.append(d["autodiff"] / d["theil_sen"])
-    report["summary"] = {"compared": len(agree), "sign_agreement": float(np.mean(agree)) if agree else None,
-                         "ratio_autodiff_over_theil_sen": {"median": float(np.median(ratios)) if ratios else None,
-                                                           "q10": float(np.percentile(ratios, 10)) if ratios else None,
-                                                           "q90": float(np.percentile(ratios, 90)) if ratios else None}}
+    report["summary"] = {
+        "compared": len(agree),
+        "sign_agreement": float(np.mean(agree)) if agree else None,
+        "ratio_autodiff_over_theil_sen": {
+            "median": float(np.median(ratios)) if ratios else None,
+            "q10": float(np.percentile(ratios, 10)) if ratios else None,
+            "q90": float(np.percentile(ratios, 90)) if ratios else None,
+        },
+    }
     print(report["summary"])
     results.write_json(args.out, report)
     print(f"wrote {args.out}")

@@ -12,7 +12,6 @@ skipped, interrupted ones resumed. Writes ``benchmarks/SCENARIO[-TAG]_matrix.jso
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

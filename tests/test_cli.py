@@ -1,7 +1,5 @@
 """The mjx-robust command line, run folders, kill-and-resume, and the stress test."""
 
-import json
-import os
 import signal
 import subprocess
 import sys
@@ -135,9 +133,31 @@ def _strip(summary):
 
 
 def test_sigkill_mid_run_then_resume_gives_same_summary(tmp_path):
-    args = ["toy-gaussian", "--method", "mala", "--seed", "3", "--quiet", "--no-record",
-            "--set", "rounds=150", "--set", "substeps=20", "--set", "n_designs=64", "--set", "n_failures=256",
-            "--set", "quench_rounds=10", "--set", "tempering=5", "--set", "test_samples=16", "--set", "before_rounds=2"]
+    args = [
+        "toy-gaussian",
+        "--method",
+        "mala",
+        "--seed",
+        "3",
+        "--quiet",
+        "--no-record",
+        "--set",
+        "rounds=150",
+        "--set",
+        "substeps=20",
+        "--set",
+        "n_designs=64",
+        "--set",
+        "n_failures=256",
+        "--set",
+        "quench_rounds=10",
+        "--set",
+        "tempering=5",
+        "--set",
+        "test_samples=16",
+        "--set",
+        "before_rounds=2",
+    ]
     killed = tmp_path / "killed"
     exe = Path(sys.executable).with_name("mjx-robust")
     proc = subprocess.Popen([str(exe), "run", *args, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -234,7 +254,17 @@ def test_failure_predicate_replaces_the_level_in_stress_tests_and_history():
     # the level alone would give a different rate: the predicate is what is used
     assert abs(np.mean(costs >= 1.5) - rep["failure_rate"]) > 10 * se
     # the engine's history uses the same predicate
-    result = mr.predict_and_repair(problem, jax.random.key(0), rounds=2, substeps=2, n_designs=2, n_failures=2, test_samples=4000, step_size_design=1e-3, step_size_failure=1e-3)
+    result = mr.predict_and_repair(
+        problem,
+        jax.random.key(0),
+        rounds=2,
+        substeps=2,
+        n_designs=2,
+        n_failures=2,
+        test_samples=4000,
+        step_size_design=1e-3,
+        step_size_failure=1e-3,
+    )
     assert abs(result.history["test_failure_rate"][-1] - p) < 4 * (p * (1 - p) / 4000) ** 0.5
 
 

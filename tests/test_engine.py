@@ -30,9 +30,16 @@ def test_predict_only_matches_closed_form_failure_posterior(method):
     sc = mr.scenarios.load("toy-gaussian", dim=3, a=a)
     design = jnp.array([1.0, -0.5, 2.0])
     res = mr.predict_failures(
-        sc.problem, design, jax.random.key(0), sc.config,
-        method=method, rounds=4, substeps=150 if method == "mala" else 400,
-        n_failures=3000, step_size_failure=0.15, test_samples=8,
+        sc.problem,
+        design,
+        jax.random.key(0),
+        sc.config,
+        method=method,
+        rounds=4,
+        substeps=150 if method == "mala" else 400,
+        n_failures=3000,
+        step_size_failure=0.15,
+        test_samples=8,
     )
     mean, cov = failure_posterior(np.asarray(design), a)
     zcheck(res.failures, mean, cov)
@@ -44,7 +51,9 @@ def test_repair_only_matches_closed_form_repair_posterior():
     a, mu = 0.2, 0.5
     sc = mr.scenarios.load("toy-gaussian", dim=2, a=a, design_mean=mu)
     ys = jax.random.normal(jax.random.key(1), (7, 2)) * 1.5
-    res = mr.repair_design(sc.problem, ys, jax.random.key(2), sc.config, rounds=3, substeps=150, n_designs=3000, step_size_design=0.2, test_samples=8)
+    res = mr.repair_design(
+        sc.problem, ys, jax.random.key(2), sc.config, rounds=3, substeps=150, n_designs=3000, step_size_design=0.2, test_samples=8
+    )
     mean, cov = repair_posterior(np.asarray(ys), a, mu)
     zcheck(res.designs, mean, cov)
     np.testing.assert_array_equal(np.asarray(res.failures), np.asarray(ys))
@@ -135,7 +144,17 @@ def test_resume_from_state_is_identical_to_uninterrupted():
 
 
 def test_step_size_adaptation_moves_toward_target_and_is_off_by_default():
-    sc = mr.scenarios.load("toy-gaussian", dim=4, rounds=12, substeps=10, n_designs=64, n_failures=64, step_size_design=3.0, step_size_failure=3.0, test_samples=8)
+    sc = mr.scenarios.load(
+        "toy-gaussian",
+        dim=4,
+        rounds=12,
+        substeps=10,
+        n_designs=64,
+        n_failures=64,
+        step_size_design=3.0,
+        step_size_failure=3.0,
+        test_samples=8,
+    )
     fixed = mr.predict_and_repair(sc.problem, jax.random.key(8), sc.config)
     assert np.all(fixed.history["step_size_failure"] == np.float32(3.0))
     adapted = mr.predict_and_repair(sc.problem, jax.random.key(8), sc.config, adapt_step_size=True)

@@ -74,7 +74,9 @@ def test_double_integrator_pd_settles_at_the_offset_a_constant_force_predicts():
     kp, kd, m, dt = 10.0, 5.0, 0.2, 0.05
     force = jnp.array([0.5, -0.25])
     target = jnp.array([[1.0, 2.0]])
-    path, vel = track_double_integrator(jnp.zeros((1, 2)), jnp.broadcast_to(target, (600, 1, 2)), dt, kp, kd, m, lambda p: jnp.broadcast_to(force, p.shape))
+    path, vel = track_double_integrator(
+        jnp.zeros((1, 2)), jnp.broadcast_to(target, (600, 1, 2)), dt, kp, kd, m, lambda p: jnp.broadcast_to(force, p.shape)
+    )
     # equilibrium: kp (r - p) + F = 0  ->  p = r + F / kp
     np.testing.assert_allclose(np.asarray(path[-1]), np.asarray(target + force / kp), atol=1e-5)
     np.testing.assert_allclose(np.asarray(vel[-1]), 0.0, atol=1e-5)

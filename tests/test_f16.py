@@ -28,13 +28,13 @@ GCAS_ONLY_15S = sim.SimConfig()  # the paper's 15 s at dt = 0.01, forward Euler
 POLICY = policy.PolicyConfig(threshold_low_ft=0.0, threshold_high_ft=2000.0)  # default box and gains
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fly_many(cfg: sim.SimConfig):
     """Jitted: GCAS-only flights from a batch of initial states."""
     return jax.jit(jax.vmap(lambda x0: sim.simulate(None, x0, cfg)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _cost_many(cfg: sim.SimConfig):
     return jax.jit(jax.vmap(lambda states: sim.cost_from_flight(states, cfg)))
 
@@ -165,7 +165,7 @@ def test_crash_implies_failure_on_prior_samples():
     assert np.all(min_h[costs >= 15.0] < 60.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _grad_fn(horizon_s: float):
     cfg = sim.SimConfig(horizon_s=horizon_s)
 
@@ -222,7 +222,9 @@ def test_gradients_match_finite_differences():
         # the initial condition: directions in (h, phi, theta, p, q)
         for direction in (np.array([1.0, 0, 0, 0, 0]), np.array([0.0, 0.01, 1.0, 0.01, 1.0])):
             dy = jnp.asarray(direction * np.array([100.0, 1.0, 1.0, 1.0, 1.0]))
-            fd = (float(value_fn(design, sim.initial_state(y + eps * dy))) - float(value_fn(design, sim.initial_state(y - eps * dy)))) / (2 * eps)
+            fd = (float(value_fn(design, sim.initial_state(y + eps * dy))) - float(value_fn(design, sim.initial_state(y - eps * dy)))) / (
+                2 * eps
+            )
             ad = float(np.dot(np.asarray(g_x0)[[IDX[n] for n in sim.EXOGENOUS]], np.asarray(dy)))
             assert abs(fd - ad) <= 1e-5 * max(abs(ad), 1e-3), (direction, fd, ad)
 

@@ -159,7 +159,9 @@ def _modified_case14():
     off = case["gen"][3].copy()
     off[GEN.STATUS] = 0
     case["gen"] = np.vstack([case["gen"][:1], a, case["gen"][2:], b, off])
-    case["gencost"] = np.vstack([case["gencost"][:1], case["gencost"][1:2], case["gencost"][2:], case["gencost"][1:2], case["gencost"][3:4]])
+    case["gencost"] = np.vstack(
+        [case["gencost"][:1], case["gencost"][1:2], case["gencost"][2:], case["gencost"][1:2], case["gencost"][3:4]]
+    )
     return case
 
 

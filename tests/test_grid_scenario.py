@@ -17,10 +17,13 @@ from mjx_robust.scenarios import load
 from mjx_robust.scenarios.grid import case_data, dispatch_problem
 
 
-@pytest.mark.parametrize("name,dims,sizes,tau_y", [
-    ("grid-14", (32, 20), {"gen_p": 5, "gen_v": 5, "load_p": 11, "load_q": 11}, 1e-2),
-    ("grid-57", (98, 80), {"gen_p": 7, "gen_v": 7, "load_p": 42, "load_q": 42}, 1e-3),
-])
+@pytest.mark.parametrize(
+    "name,dims,sizes,tau_y",
+    [
+        ("grid-14", (32, 20), {"gen_p": 5, "gen_v": 5, "load_p": 11, "load_q": 11}, 1e-2),
+        ("grid-57", (98, 80), {"gen_p": 7, "gen_v": 7, "load_p": 42, "load_q": 42}, 1e-3),
+    ],
+)
 def test_dimensions_match_the_paper(name, dims, sizes, tau_y):
     scenario = load(name)
     assert scenario.problem.dims() == dims

@@ -75,7 +75,9 @@ def test_scene_contact_pairs_are_the_two_declared_and_supported_by_mjx(setup):
     m = setup.scene.mj_model
     pairs = {(int(a), int(b)) for a, b, _ in collision_driver.geom_pairs(m)}
     sc = setup.scene
-    expected = {tuple(sorted(p, key=lambda g: (m.geom_type[g], g))) for p in [(sc.geom_table, sc.geom_object), (sc.geom_pusher, sc.geom_object)]}
+    expected = {
+        tuple(sorted(p, key=lambda g: (m.geom_type[g], g))) for p in [(sc.geom_table, sc.geom_object), (sc.geom_pusher, sc.geom_object)]
+    }
     assert pairs == expected
     for a, b in pairs:
         assert collision_driver.has_collision_fn(m.geom_type[a], m.geom_type[b])
@@ -103,7 +105,13 @@ def test_functional_object_model_equals_put_model_of_the_recompiled_scene(setup)
         np.testing.assert_allclose(np.asarray(c_got.face), np.asarray(c_ref.face), atol=1e-6)
         np.testing.assert_allclose(np.asarray(c_got.face_normal), np.asarray(c_ref.face_normal), atol=1e-6)
         b = sc.body_object
-        for field, tol in (("body_mass", 1e-6), ("body_ipos", 1e-6), ("body_inertia", 1e-7), ("pair_friction", 1e-6), ("geom_rbound", 1e-6)):
+        for field, tol in (
+            ("body_mass", 1e-6),
+            ("body_ipos", 1e-6),
+            ("body_inertia", 1e-7),
+            ("pair_friction", 1e-6),
+            ("geom_rbound", 1e-6),
+        ):
             np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(ref, field)), rtol=1e-5, atol=tol, err_msg=field)
         # contact weight of the object's body (the one contacts use); relative 1e-5
         np.testing.assert_allclose(np.asarray(got.body_invweight0)[b], np.asarray(ref.body_invweight0)[b], rtol=1e-5)
@@ -277,8 +285,14 @@ def test_recorder_draws_the_arm_and_the_object_before_and_after(scenario_and_art
 
 
 def test_bad_parameters_raise_config_errors():
-    for bad, match in (({"timestep": 0.05}, "timestep"), ({"radius_low": 0.3}, "radius"), ({"nonsense": 1}, "unknown"),
-                       ({"clear_distance": 0.0}, "clear_distance"), ({"z_min": 0.3}, "z_min"), ({"t_push": 0.0}, "t_push")):
+    for bad, match in (
+        ({"timestep": 0.05}, "timestep"),
+        ({"radius_low": 0.3}, "radius"),
+        ({"nonsense": 1}, "unknown"),
+        ({"clear_distance": 0.0}, "clear_distance"),
+        ({"z_min": 0.3}, "z_min"),
+        ({"t_push": 0.0}, "t_push"),
+    ):
         with pytest.raises(ConfigError, match=match):
             make_push(bad)
 

@@ -98,10 +98,12 @@ def test_gaussian_50d(kernel, steps, step):
 
 def mixture_logdensity(x):
     # 0.3 N(-1, 0.6^2) + 0.7 N(1.2, 0.6^2): modes close enough for chains to cross
-    comp = jnp.stack([
-        jnp.log(0.3) + stats_norm_logpdf(x[0], -1.0, 0.6),
-        jnp.log(0.7) + stats_norm_logpdf(x[0], 1.2, 0.6),
-    ])
+    comp = jnp.stack(
+        [
+            jnp.log(0.3) + stats_norm_logpdf(x[0], -1.0, 0.6),
+            jnp.log(0.7) + stats_norm_logpdf(x[0], 1.2, 0.6),
+        ]
+    )
     return jax.nn.logsumexp(comp)
 
 

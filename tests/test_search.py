@@ -65,7 +65,9 @@ def test_robots_that_stay_at_their_starts_give_the_closed_form_cost():
     y = jnp.repeat(jnp.asarray(h0)[:, None], env.n_control, axis=1)
     d = np.linalg.norm(h0[:, None] - s0[None], axis=-1).astype(np.float64)
     b = env.sharpness
-    expected = np.sum(-(np.log(env.steps) + np.log(np.sum(np.exp(-b * (d - d.min(1, keepdims=True))), axis=1)) - b * d.min(1)) / b - env.sensing_range)
+    expected = np.sum(
+        -(np.log(env.steps) + np.log(np.sum(np.exp(-b * (d - d.min(1, keepdims=True))), axis=1)) - b * d.min(1)) / b - env.sensing_range
+    )
     assert float(jax.jit(sc.problem.cost)(x, y)) == pytest.approx(expected, rel=1e-5)
     assert expected > 0  # 2.8 m apart with r = 0.25: every hider escapes, so J >= 0 is a failure
 

@@ -14,9 +14,30 @@ import mjx_robust as mr
 from mjx_robust import sharding
 
 EXE = str(Path(sys.executable).with_name("mjx-robust"))
-ARGS = ["run", "toy-gaussian", "--method", "mala", "--seed", "2", "--quiet", "--no-record",
-        "--set", "rounds=6", "--set", "substeps=5", "--set", "n_designs=8", "--set", "n_failures=12",
-        "--set", "quench_rounds=2", "--set", "test_samples=32", "--set", "before_rounds=2"]
+ARGS = [
+    "run",
+    "toy-gaussian",
+    "--method",
+    "mala",
+    "--seed",
+    "2",
+    "--quiet",
+    "--no-record",
+    "--set",
+    "rounds=6",
+    "--set",
+    "substeps=5",
+    "--set",
+    "n_designs=8",
+    "--set",
+    "n_failures=12",
+    "--set",
+    "quench_rounds=2",
+    "--set",
+    "test_samples=32",
+    "--set",
+    "before_rounds=2",
+]
 
 
 def env_with(devices: int) -> dict:
@@ -94,8 +115,13 @@ def test_device_count_resolution():
 
 
 def test_indivisible_population_is_rejected_with_a_clear_message(tmp_path):
-    proc = subprocess.run([EXE, *ARGS, "--out", str(tmp_path / "x"), "--devices", "4", "--set", "n_designs=6"],
-                          env=env_with(4), capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [EXE, *ARGS, "--out", str(tmp_path / "x"), "--devices", "4", "--set", "n_designs=6"],
+        env=env_with(4),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 2
     assert "not divisible by devices=4" in proc.stderr and "Traceback" not in proc.stderr
     # "all" picks the largest count that divides both populations (6 and 12 on 4 devices -> 3)
@@ -116,7 +142,10 @@ def test_two_process_distributed_run_agrees(single_device_run, tmp_path):
     procs = [
         subprocess.Popen(
             [EXE, *ARGS, "--out", str(out), "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
-            env=env_with(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env=env_with(2),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         for i in range(2)
     ]

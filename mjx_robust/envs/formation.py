@@ -51,8 +51,8 @@ stays finite when eigenvalues repeat (a complete graph with equal weights).
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -124,8 +124,20 @@ class FormationEnv:
             raise ConfigError(f"formation: connectivity_every must be >= 1; got {self.connectivity_every}")
         if self.wind_hidden < 1:
             raise ConfigError(f"formation: wind_hidden must be >= 1; got {self.wind_hidden}")
-        for name in ("width", "height", "radius", "adjacency_sharpness", "duration", "dt", "mass", "kp", "kd",
-                     "wind_weight_std", "link_sharpness", "connectivity_eps"):
+        for name in (
+            "width",
+            "height",
+            "radius",
+            "adjacency_sharpness",
+            "duration",
+            "dt",
+            "mass",
+            "kp",
+            "kd",
+            "wind_weight_std",
+            "link_sharpness",
+            "connectivity_eps",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"formation: {name} must be a positive number; got {value}")

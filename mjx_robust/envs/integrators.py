@@ -12,7 +12,7 @@ whole swarm (and, under ``vmap``, every chain) advances in one vectorised step.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

@@ -56,7 +56,8 @@ engine power and the GCAS mode (one-hot).
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -97,9 +98,7 @@ class PolicyConfig(NamedTuple):
         if self.hidden < 1:
             raise ConfigError(f"f16: hidden must be >= 1; got {self.hidden}")
         if not self.threshold_high_ft > self.threshold_low_ft:
-            raise ConfigError(
-                f"f16: need threshold_high_ft > threshold_low_ft; got {self.threshold_low_ft} .. {self.threshold_high_ft}"
-            )
+            raise ConfigError(f"f16: need threshold_high_ft > threshold_low_ft; got {self.threshold_low_ft} .. {self.threshold_high_ft}")
         if not self.switch_width_ft > 0:
             raise ConfigError(f"f16: switch_width_ft must be > 0; got {self.switch_width_ft}")
         for name in ("scale_nz", "scale_ps", "scale_ny_r", "scale_throttle"):

@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import dataclasses
 from collections import deque
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 

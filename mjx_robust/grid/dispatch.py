@@ -132,12 +132,16 @@ class DispatchProblem:
         put(self, "gen_p_index", gp)  # rows of the in-service generator arrays
         put(self, "load_p_index", lp)  # bus indices
         put(self, "load_q_index", lq)
-        put(self, "bounds", {
-            "gen_p": (net.pmin[gp], net.pmax[gp]),
-            "gen_v": (vc_lo, vc_hi),
-            "load_p": (lp_lo[lp], lp_hi[lp]),
-            "load_q": (lq_lo[lq], lq_hi[lq]),
-        })
+        put(
+            self,
+            "bounds",
+            {
+                "gen_p": (net.pmin[gp], net.pmax[gp]),
+                "gen_v": (vc_lo, vc_hi),
+                "load_p": (lp_lo[lp], lp_hi[lp]),
+                "load_q": (lq_lo[lq], lq_hi[lq]),
+            },
+        )
         put(self, "_load_lo", (lp_lo, lq_lo))
         put(self, "_load_hi", (lp_hi, lq_hi))
         put(self, "solver", PowerFlowSolver(net, max_iter=self.max_iter, tol=self.tol))
@@ -151,7 +155,9 @@ class DispatchProblem:
         return {k: int(self.bounds[k][0].size) for k in DESIGN_KEYS}
 
     def design_prior(self) -> priors.Joint:
-        return priors.Joint({k: priors.SmoothUniform(lo, hi, sharpness=self.prior_sharpness) for k, (lo, hi) in self.bounds.items() if lo.size})
+        return priors.Joint(
+            {k: priors.SmoothUniform(lo, hi, sharpness=self.prior_sharpness) for k, (lo, hi) in self.bounds.items() if lo.size}
+        )
 
     def nominal_design(self) -> dict[str, np.ndarray]:
         """The case's own dispatch, clipped into the design bounds (float32)."""

@@ -126,7 +126,9 @@ def phase_weights(xp: Any, t, cfg: ControllerConfig):
     return descent, on, on * (1.0 - off)
 
 
-def control_law(xp: Any, t, z_push, force, tip_pos, tip_rot, jacp, jacr, mass, q, qdot, bias, consts: ControlConstants, cfg: ControllerConfig):
+def control_law(
+    xp: Any, t, z_push, force, tip_pos, tip_rot, jacp, jacr, mass, q, qdot, bias, consts: ControlConstants, cfg: ControllerConfig
+):
     """Joint torques (7,) for the arm.
 
     Args:

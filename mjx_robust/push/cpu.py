@@ -11,7 +11,7 @@ designs replayed on that object share.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -35,15 +35,21 @@ class CpuSettings:
     jacobian: str | None = "auto"
 
     @classmethod
-    def like_mjx(cls) -> "CpuSettings":
+    def like_mjx(cls) -> CpuSettings:
         """The MJX settings (the scene's timestep, solver, iterations and tolerance)."""
         return cls(timestep=None, iterations=None, ls_iterations=None, tolerance=None, solver=None, jacobian=None)
 
 
 def cpu_model(episode: PushEpisode, obj: ObjectParams, settings: CpuSettings) -> mujoco.MjModel:
-    return episode.scene.cpu_model(obj, timestep=settings.timestep, iterations=settings.iterations,
-                                   ls_iterations=settings.ls_iterations, tolerance=settings.tolerance,
-                                   solver=settings.solver, jacobian=settings.jacobian)
+    return episode.scene.cpu_model(
+        obj,
+        timestep=settings.timestep,
+        iterations=settings.iterations,
+        ls_iterations=settings.ls_iterations,
+        tolerance=settings.tolerance,
+        solver=settings.solver,
+        jacobian=settings.jacobian,
+    )
 
 
 @dataclasses.dataclass
@@ -55,8 +61,16 @@ class CpuEpisode:
     timestep: float
 
 
-def run_cpu_episode(episode: PushEpisode, model: mujoco.MjModel, plan: Sequence[float], obj: ObjectParams, *,
-                    n_steps: int | None = None, keep: bool = False, qpos0: np.ndarray | None = None) -> CpuEpisode:
+def run_cpu_episode(
+    episode: PushEpisode,
+    model: mujoco.MjModel,
+    plan: Sequence[float],
+    obj: ObjectParams,
+    *,
+    n_steps: int | None = None,
+    keep: bool = False,
+    qpos0: np.ndarray | None = None,
+) -> CpuEpisode:
     """Run one episode with ``mj_step`` on ``model`` (from :func:`cpu_model`)."""
     sc = episode.scene
     obj = ObjectParams(*(float(v) for v in obj))
@@ -84,8 +98,22 @@ def run_cpu_episode(episode: PushEpisode, model: mujoco.MjModel, plan: Sequence[
         rot = data.site_xmat[sc.site_tip].reshape(3, 3)
         mujoco.mj_jac(model, data, jacp, jacr, tip, sc.body_hand)
         mujoco.mj_fullM(model, data, mass)
-        data.ctrl[:] = control_law(np, k * dt, z_push, force, tip, rot, jacp[:, :n], jacr[:, :n], mass[:n, :n],
-                                   data.qpos[:n], data.qvel[:n], data.qfrc_bias[:n], consts, cfg)
+        data.ctrl[:] = control_law(
+            np,
+            k * dt,
+            z_push,
+            force,
+            tip,
+            rot,
+            jacp[:, :n],
+            jacr[:, :n],
+            mass[:n, :n],
+            data.qpos[:n],
+            data.qvel[:n],
+            data.qfrc_bias[:n],
+            consts,
+            cfg,
+        )
         mujoco.mj_step2(model, data)
         tilt_max = max(tilt_max, float(_quat_tilt(np, data.qpos[k0 + 3 : k0 + 7])))
         if keep:

@@ -143,7 +143,22 @@ class PushEpisode:
         jacp, jacr = self._mjx.jac(m, d, tip, sc.body_hand)
         n = ARM_DOFS
         mass = self._mjx.full_m(m, d)[:n, :n]  # the arm's block (the object is another tree)
-        return control_law(jnp, t, z_push, force, tip, rot, jacp[:n].T, jacr[:n].T, mass, d.qpos[:n], d.qvel[:n], d.qfrc_bias[:n], self.consts, self.controller)
+        return control_law(
+            jnp,
+            t,
+            z_push,
+            force,
+            tip,
+            rot,
+            jacp[:n].T,
+            jacr[:n].T,
+            mass,
+            d.qpos[:n],
+            d.qvel[:n],
+            d.qfrc_bias[:n],
+            self.consts,
+            self.controller,
+        )
 
     @staticmethod
     def _split(inputs):

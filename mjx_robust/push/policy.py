@@ -85,8 +85,18 @@ def _log_uniform(x, low, high, sharpness):
 class ObjectPrior:
     """Prior over ``y = (h, r, m, mu, h_com, h_obs, r_obs)`` (one sample, shape (7,))."""
 
-    def __init__(self, *, height=(0.1, 0.2), radius=(0.1, 0.25), mass=(0.1, 1.0), friction=(0.1, 1.0),
-                 com=(0.1, 0.9), obs_noise_h: float = 0.1, obs_noise_r: float = 0.1, sharpness: float = 50.0):
+    def __init__(
+        self,
+        *,
+        height=(0.1, 0.2),
+        radius=(0.1, 0.25),
+        mass=(0.1, 1.0),
+        friction=(0.1, 1.0),
+        com=(0.1, 0.9),
+        obs_noise_h: float = 0.1,
+        obs_noise_r: float = 0.1,
+        sharpness: float = 50.0,
+    ):
         for name, (lo, hi) in (("height", height), ("radius", radius), ("mass", mass), ("friction", friction), ("com", com)):
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
                 raise ConfigError(f"push prior: {name} range must satisfy 0 < low < high; got ({lo}, {hi})")

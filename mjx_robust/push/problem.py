@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Mapping
-
-import jax.numpy as jnp
+from collections.abc import Mapping
+from typing import Any
 
 from mjx_robust.errors import ConfigError
 from mjx_robust.problem import Problem
@@ -101,13 +100,20 @@ def make_push(params: Mapping[str, Any]) -> PushSetup:
     unknown = set(p) - set(DEFAULT_PARAMS)
     if unknown:
         raise ConfigError(f"push-franka: unknown parameters {sorted(unknown)}")
-    scene_cfg = SceneConfig(timestep=float(p["timestep"]), solver=str(p["solver"]), iterations=int(p["solver_iterations"]), ls_iterations=int(p["ls_iterations"]))
+    scene_cfg = SceneConfig(
+        timestep=float(p["timestep"]),
+        solver=str(p["solver"]),
+        iterations=int(p["solver_iterations"]),
+        ls_iterations=int(p["ls_iterations"]),
+    )
     try:
         controller = ControllerConfig(t_descend=float(p["t_descend"]), t_push=float(p["t_push"]), t_coast=float(p["t_coast"]))
     except ConfigError as exc:
         raise ConfigError(f"push-franka: {exc}") from exc
     task = TaskConfig(clear_distance=float(p["clear_distance"]), tip_angle_deg=float(p["tip_angle_deg"]))
-    policy = PolicyConfig(hidden=int(p["hidden"]), z_min=float(p["z_min"]), z_max=float(p["z_max"]), f_min=float(p["f_min"]), f_max=float(p["f_max"]))
+    policy = PolicyConfig(
+        hidden=int(p["hidden"]), z_min=float(p["z_min"]), z_max=float(p["z_max"]), f_min=float(p["f_min"]), f_max=float(p["f_max"])
+    )
     prior = ObjectPrior(
         height=(float(p["height_low"]), float(p["height_high"])),
         radius=(float(p["radius_low"]), float(p["radius_high"])),

@@ -53,9 +53,17 @@ def _body_shapes(rr, path: str, model: mujoco.MjModel, body: int, color) -> None
             rot = np.zeros(9)
             mujoco.mju_quat2Mat(rot, quat)
             start = pos - rot.reshape(3, 3)[:, 2] * size[1]
-            rr.log(f"{path}/{name}", rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=[rgba]), static=True)
+            rr.log(
+                f"{path}/{name}",
+                rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=[rgba]),
+                static=True,
+            )
         elif kind == mujoco.mjtGeom.mjGEOM_BOX:
-            rr.log(f"{path}/{name}", rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[rgba], fill_mode="solid"), static=True)
+            rr.log(
+                f"{path}/{name}",
+                rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[rgba], fill_mode="solid"),
+                static=True,
+            )
         elif kind == mujoco.mjtGeom.mjGEOM_MESH:
             mesh = model.geom_dataid[g]
             va, vn = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
@@ -67,7 +75,15 @@ def _body_shapes(rr, path: str, model: mujoco.MjModel, body: int, color) -> None
             rr.log(f"{path}/{name}", rr.Mesh3D(vertex_positions=verts, triangle_indices=faces, albedo_factor=color), static=True)
 
 
-def log_episode(rr, path: str, setup: PushSetup, y: np.ndarray, plan: np.ndarray, offset: tuple[float, float, float], settings: CpuSettings | None = None) -> dict[str, Any]:
+def log_episode(
+    rr,
+    path: str,
+    setup: PushSetup,
+    y: np.ndarray,
+    plan: np.ndarray,
+    offset: tuple[float, float, float],
+    settings: CpuSettings | None = None,
+) -> dict[str, Any]:
     """Replay one episode on CPU and log it under ``path``; returns its outcome summary."""
     from mjx_robust.recording import cost_colors
 
@@ -81,7 +97,11 @@ def log_episode(rr, path: str, setup: PushSetup, y: np.ndarray, plan: np.ndarray
     times = np.arange(1, res.qpos.shape[0] + 1) * res.timestep
 
     rr.log(path, rr.Transform3D(translation=offset), static=True)
-    rr.log(f"{path}/table", rr.Boxes3D(half_sizes=[[0.8, 0.6, 0.01]], centers=[[0.45, 0.0, -0.01]], colors=[[150, 125, 100]], fill_mode="solid"), static=True)
+    rr.log(
+        f"{path}/table",
+        rr.Boxes3D(half_sizes=[[0.8, 0.6, 0.01]], centers=[[0.45, 0.0, -0.01]], colors=[[150, 125, 100]], fill_mode="solid"),
+        static=True,
+    )
     sc = setup.scene
     bodies = list(sc.arm_body_ids) + [model.body("franka_like_arm/link0").id, sc.body_object]
     for b in bodies:
@@ -112,8 +132,10 @@ def record(scenario, artifacts) -> None:
     k = int(setup.params["record_episodes"])
     if k == 0:
         return
-    for stage, design, failures, x_shift in (("before", artifacts.initial_design, artifacts.initial_failures, 0.0),
-                                             ("after", artifacts.design, artifacts.failures, 2.0)):
+    for stage, design, failures, x_shift in (
+        ("before", artifacts.initial_design, artifacts.initial_failures, 0.0),
+        ("after", artifacts.design, artifacts.failures, 2.0),
+    ):
         ys = np.asarray(failures, dtype=np.float64).reshape(-1, 7)
         pl = plans(setup, design, ys)
         # rank by the MJX cost the engine saw, replay the k worst on CPU

@@ -29,7 +29,7 @@ import dataclasses
 import functools
 import math
 import warnings
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -244,7 +244,9 @@ class PushScene:
         """Clip parameters to physically valid values (the priors keep samples well inside)."""
         h = jnp.clip(obj.h, 0.02, 0.6)
         r = jnp.clip(obj.r, 0.01, 0.4)
-        return ObjectParams(h=h, r=r, m=jnp.clip(obj.m, 0.02, 5.0), mu=jnp.clip(obj.mu, 0.01, 2.0), h_com=jnp.clip(obj.h_com, 0.02 * h, 0.98 * h))
+        return ObjectParams(
+            h=h, r=r, m=jnp.clip(obj.m, 0.02, 5.0), mu=jnp.clip(obj.mu, 0.01, 2.0), h_com=jnp.clip(obj.h_com, 0.02 * h, 0.98 * h)
+        )
 
     @staticmethod
     def object_inertia(obj: ObjectParams):
@@ -264,7 +266,17 @@ class PushScene:
         """Free-joint position of the object standing on the table (``initial_penetration`` deep), near side at ``object_face_x``."""
         xp = jnp if isinstance(obj.h, jax.Array) else np
         z = obj.h / 2 - self.config.initial_penetration
-        return xp.stack([self.object_face_x + obj.r, xp.zeros_like(obj.h), z, xp.ones_like(obj.h), xp.zeros_like(obj.h), xp.zeros_like(obj.h), xp.zeros_like(obj.h)])
+        return xp.stack(
+            [
+                self.object_face_x + obj.r,
+                xp.zeros_like(obj.h),
+                z,
+                xp.ones_like(obj.h),
+                xp.zeros_like(obj.h),
+                xp.zeros_like(obj.h),
+                xp.zeros_like(obj.h),
+            ]
+        )
 
     def object_model(self, obj: ObjectParams, model=None):
         """The MJX model with one object's parameters (traceable; use under ``vmap``)."""
@@ -293,9 +305,17 @@ class PushScene:
             geom_rbound=m.geom_rbound.at[g].set(rbound),
         )
 
-    def cpu_model(self, obj: ObjectParams, *, timestep: float | None = None, iterations: int | None = None,
-                  ls_iterations: int | None = None, tolerance: float | None = None, solver: str | None = None,
-                  jacobian: str | None = None) -> mujoco.MjModel:
+    def cpu_model(
+        self,
+        obj: ObjectParams,
+        *,
+        timestep: float | None = None,
+        iterations: int | None = None,
+        ls_iterations: int | None = None,
+        tolerance: float | None = None,
+        solver: str | None = None,
+        jacobian: str | None = None,
+    ) -> mujoco.MjModel:
         """A CPU MuJoCo model of the scene with one object (recompiled, mesh scaled)."""
         obj = ObjectParams(*(float(v) for v in self.clip_object(ObjectParams(*(jnp.asarray(v, jnp.float32) for v in obj)))))
         spec = mujoco.MjSpec.from_string(self.xml, self.assets)
@@ -310,8 +330,11 @@ class PushScene:
         if solver is not None:
             spec.option.solver = {"cg": mujoco.mjtSolver.mjSOL_CG, "newton": mujoco.mjtSolver.mjSOL_NEWTON}[solver]
         if jacobian is not None:
-            spec.option.jacobian = {"sparse": mujoco.mjtJacobian.mjJAC_SPARSE, "dense": mujoco.mjtJacobian.mjJAC_DENSE,
-                                    "auto": mujoco.mjtJacobian.mjJAC_AUTO}[jacobian]
+            spec.option.jacobian = {
+                "sparse": mujoco.mjtJacobian.mjJAC_SPARSE,
+                "dense": mujoco.mjtJacobian.mjJAC_DENSE,
+                "auto": mujoco.mjtJacobian.mjJAC_AUTO,
+            }[jacobian]
         spec.mesh(_OBJ + "unit_prism").scale = [obj.r, obj.r, obj.h]
         body = spec.body(_OBJ + "bottle")
         body.mass = obj.m

@@ -113,10 +113,14 @@ def compare(setup: PushSetup, cpu: Outcome, mjx: Outcome) -> dict[str, Any]:
         "class_agreement": float(np.mean(c_cpu == c_mjx)),
         "failure_agreement": float(np.mean((c_cpu != 0) == (c_mjx != 0))),
         "confusion_cpu_rows_mjx_cols": {"labels": list(OUTCOMES), "counts": confusion.tolist()},
-        "displacement_abs_diff_m": {"median": float(np.median(np.abs(cpu.displacement - mjx.displacement))),
-                                    "q90": float(np.percentile(np.abs(cpu.displacement - mjx.displacement), 90))},
-        "tilt_deg_abs_diff": {"median": float(np.median(np.abs(_deg(cpu.tilt) - _deg(mjx.tilt)))),
-                              "q90": float(np.percentile(np.abs(_deg(cpu.tilt) - _deg(mjx.tilt)), 90))},
+        "displacement_abs_diff_m": {
+            "median": float(np.median(np.abs(cpu.displacement - mjx.displacement))),
+            "q90": float(np.percentile(np.abs(cpu.displacement - mjx.displacement), 90)),
+        },
+        "tilt_deg_abs_diff": {
+            "median": float(np.median(np.abs(_deg(cpu.tilt) - _deg(mjx.tilt)))),
+            "q90": float(np.percentile(np.abs(_deg(cpu.tilt) - _deg(mjx.tilt)), 90)),
+        },
     }
 
 
@@ -126,7 +130,13 @@ def _deg(tilt: np.ndarray) -> np.ndarray:
 
 def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: int, settings: CpuSettings | None = None) -> dict[str, Any]:
     p = setup.params
-    settings = settings or CpuSettings(timestep=float(p["cpu_timestep"]), iterations=int(p["cpu_iterations"]), ls_iterations=int(p["cpu_ls_iterations"]), solver="newton", jacobian="auto")
+    settings = settings or CpuSettings(
+        timestep=float(p["cpu_timestep"]),
+        iterations=int(p["cpu_iterations"]),
+        ls_iterations=int(p["cpu_ls_iterations"]),
+        solver="newton",
+        jacobian="auto",
+    )
     key = jax.random.fold_in(jax.random.key(seed), VALIDATION_KEY_SALT)
     ys = sample_objects(setup, key, n)
     names = list(designs)
@@ -144,12 +154,23 @@ def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: in
     t_like = time.perf_counter() - t0
     report: dict[str, Any] = {
         "samples": int(n),
-        "cpu_settings": {"timestep": settings.timestep, "solver": settings.solver, "iterations": settings.iterations,
-                         "ls_iterations": settings.ls_iterations, "jacobian": settings.jacobian,
-                         "tolerance": settings.tolerance if settings.tolerance is not None else "mujoco default (1e-8)", "integrator": "Euler"},
-        "mjx_settings": {"timestep": setup.episode.timestep, "solver": setup.scene.config.solver, "iterations": int(setup.scene.mj_model.opt.iterations),
-                         "ls_iterations": int(setup.scene.mj_model.opt.ls_iterations), "jacobian": setup.scene.config.jacobian,
-                         "tolerance": float(setup.scene.mj_model.opt.tolerance)},
+        "cpu_settings": {
+            "timestep": settings.timestep,
+            "solver": settings.solver,
+            "iterations": settings.iterations,
+            "ls_iterations": settings.ls_iterations,
+            "jacobian": settings.jacobian,
+            "tolerance": settings.tolerance if settings.tolerance is not None else "mujoco default (1e-8)",
+            "integrator": "Euler",
+        },
+        "mjx_settings": {
+            "timestep": setup.episode.timestep,
+            "solver": setup.scene.config.solver,
+            "iterations": int(setup.scene.mj_model.opt.iterations),
+            "ls_iterations": int(setup.scene.mj_model.opt.ls_iterations),
+            "jacobian": setup.scene.config.jacobian,
+            "tolerance": float(setup.scene.mj_model.opt.tolerance),
+        },
         "failure": {"clear_distance_m": setup.episode.task.clear_distance, "tip_angle_deg": setup.episode.task.tip_angle_deg},
         "mjx_seconds": t_mjx,
         "cpu_seconds": t_cpu,
@@ -160,8 +181,11 @@ def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: in
         codes_like, codes_mjx, codes_cpu = classify(cl, task), classify(m, task), classify(c, task)
         report[k] = {
             **compare(setup, c, m),
-            "cpu_at_mjx_settings": {**_rates(codes_like), "class_agreement_with_mjx": float(np.mean(codes_like == codes_mjx)),
-                                    "class_agreement_with_cpu": float(np.mean(codes_like == codes_cpu))},
+            "cpu_at_mjx_settings": {
+                **_rates(codes_like),
+                "class_agreement_with_mjx": float(np.mean(codes_like == codes_mjx)),
+                "class_agreement_with_cpu": float(np.mean(codes_like == codes_cpu)),
+            },
             "plan_mean": {"z_push_m": float(pl[:, 0].mean()), "force_n": float(pl[:, 1].mean())},
         }
     return report

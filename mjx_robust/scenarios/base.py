@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from mjx_robust.config import RunConfig, parse_value
 from mjx_robust.errors import ConfigError
@@ -56,11 +57,11 @@ class ScenarioSpec:
     params: Mapping[str, Any]
     run: Mapping[str, Any]
     make_problem: Callable[[Mapping[str, Any]], Problem]
-    record: Callable[["Scenario", Artifacts], None] | None = None
+    record: Callable[[Scenario, Artifacts], None] | None = None
     validate: Callable[..., dict] | None = None
     smoke: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
-    def build(self, params: Mapping[str, Any] | None = None, run_overrides: Mapping[str, Any] | None = None) -> "Scenario":
+    def build(self, params: Mapping[str, Any] | None = None, run_overrides: Mapping[str, Any] | None = None) -> Scenario:
         merged = dict(self.params)
         merged.update(params or {})
         config = RunConfig().replace(**dict(self.run)).replace(**dict(run_overrides or {}))

@@ -23,7 +23,8 @@ Off by default (the paper's parametrisation).
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +32,9 @@ import numpy as np
 
 from mjx_robust import priors
 from mjx_robust.errors import ConfigError
-from mjx_robust.f16 import control, policy as policy_mod, sim as sim_mod
+from mjx_robust.f16 import control
+from mjx_robust.f16 import policy as policy_mod
+from mjx_robust.f16 import sim as sim_mod
 from mjx_robust.problem import Problem
 from mjx_robust.scenarios.base import ScenarioSpec
 
@@ -176,11 +179,15 @@ def record(scenario, artifacts) -> None:
                 indexes=[rr.TimeColumn("flight_time", duration=times)],
                 columns=rr.Scalars.columns(scalars=h.astype(np.float64)),
             )
-        rr.log(f"{phase}/summary", rr.TextDocument(
-            f"{phase} repair: {len(costs)} predicted failures, {int(crashed.sum())} crash, "
-            f"costs {', '.join(f'{c:.2f}' for c in costs)}; residual threshold "
-            f"{float(policy_mod.threshold_ft(design, pol)):.0f} ft"
-        ), static=True)
+        rr.log(
+            f"{phase}/summary",
+            rr.TextDocument(
+                f"{phase} repair: {len(costs)} predicted failures, {int(crashed.sum())} crash, "
+                f"costs {', '.join(f'{c:.2f}' for c in costs)}; residual threshold "
+                f"{float(policy_mod.threshold_ft(design, pol)):.0f} ft"
+            ),
+            static=True,
+        )
 
 
 SCENARIOS = [

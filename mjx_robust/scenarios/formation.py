@@ -37,7 +37,8 @@ communication graph (lambda_2 <= 0.09 at some instant, say, with the formation w
 from __future__ import annotations
 
 import functools
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -236,6 +237,9 @@ def _spec(name: str, description: str, **params: Any) -> ScenarioSpec:
 
 
 SCENARIOS = [
-    _spec("formation-5", "5 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up (J >= 20: comm graph collapses)"),
+    _spec(
+        "formation-5",
+        "5 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up (J >= 20: comm graph collapses)",
+    ),
     _spec("formation-10", "10 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up", n=10, n_free=5),
 ]

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from functools import lru_cache
-from typing import Any, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -160,7 +161,9 @@ def _draw(prefix: str, dispatch: DispatchProblem, snapshot, pos: np.ndarray, x, 
         ),
     )
     parts = {k: float(v) for k, v in result["violations"].items()}
-    failed_names = [f"{net.bus_ids[a]}-{net.bus_ids[b]} (s={sv:.3f})" for a, b, sv, bad in zip(net.line_from, net.line_to, s, failed) if bad]
+    failed_names = [
+        f"{net.bus_ids[a]}-{net.bus_ids[b]} (s={sv:.3f})" for a, b, sv, bad in zip(net.line_from, net.line_to, s, failed) if bad
+    ]
     text = "\n".join(
         [
             f"# {label}",
@@ -214,7 +217,10 @@ def validate(scenario: Scenario, artifacts: Artifacts, backend: str, samples: in
     prior_ys = np.asarray(jax.vmap(problem.failure_prior.sample)(jax.random.split(jax.random.key(seed), samples)))
     ours_fn = jax.jit(jax.vmap(problem.cost, in_axes=(None, 0)))
     report: dict[str, Any] = {}
-    for stage, design, failures in (("before", artifacts.initial_design, artifacts.initial_failures), ("after", artifacts.design, artifacts.failures)):
+    for stage, design, failures in (
+        ("before", artifacts.initial_design, artifacts.initial_failures),
+        ("after", artifacts.design, artifacts.failures),
+    ):
         ys = np.concatenate([np.asarray(failures), prior_ys])
         ours = np.asarray(ours_fn(jax.tree.map(jnp.asarray, design), jnp.asarray(ys)), dtype=float)
         design_np = {k: np.asarray(v, dtype=float) for k, v in design.items()}
@@ -265,8 +271,17 @@ def _run(step_size_failure: float) -> dict[str, Any]:
     }
 
 
-_SMOKE = {"rounds": 3, "substeps": 2, "n_designs": 2, "n_failures": 3, "quench_rounds": 1, "test_samples": 8,
-          "stress_samples": 64, "stress_batch": 64, "before_rounds": 2}
+_SMOKE = {
+    "rounds": 3,
+    "substeps": 2,
+    "n_designs": 2,
+    "n_failures": 3,
+    "quench_rounds": 1,
+    "test_samples": 8,
+    "stress_samples": 64,
+    "stress_batch": 64,
+    "before_rounds": 2,
+}
 
 SCENARIOS = [
     ScenarioSpec(

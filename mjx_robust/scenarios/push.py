@@ -8,7 +8,8 @@ quasi-static check replaced by a simulation of the whole arm and object in MuJoC
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from mjx_robust.scenarios.base import ScenarioSpec
 

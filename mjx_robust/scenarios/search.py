@@ -31,7 +31,8 @@ is never seen"). ``J = -n_hide r`` would be every hider touched by a seeker.
 from __future__ import annotations
 
 import functools
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -152,7 +153,9 @@ def _draw_stage(stage: str, env: SearchEnv, design, failures) -> None:
     rr.log(f"{stage}/arena", rr.LineStrips2D([_arena_strip(env)], colors=[[200, 200, 200]]), static=True)
     planned = np.asarray(bezier_points(curve, design)).transpose(1, 0, 2)  # (n_seek, 101, 2)
     rr.log(f"{stage}/seekers/planned", rr.LineStrips2D(planned, colors=[[30, 120, 255]], radii=0.005), static=True)
-    rr.log(f"{stage}/seekers/control_points", rr.Points2D(np.asarray(design).reshape(-1, 2), colors=[[30, 120, 255]], radii=0.02), static=True)
+    rr.log(
+        f"{stage}/seekers/control_points", rr.Points2D(np.asarray(design).reshape(-1, 2), colors=[[30, 120, 255]], radii=0.02), static=True
+    )
     rr.log(f"{stage}/seekers/path", rr.LineStrips2D(seekers.transpose(1, 0, 2), colors=[[0, 60, 200]], radii=0.008), static=True)
     order = np.argsort(-costs)
     for rank, k in enumerate(order):
