@@ -52,9 +52,9 @@ def analyse(folder: Path):
     import jax
     import jax.numpy as jnp
 
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
     from mjx_robust.runner import STRESS_KEY_SALT, load_run
-    from mjx_robust.scenarios.grid import dispatch_problem
+    from mjx_robust.systems.grid.scenarios import dispatch_problem
     from mjx_robust.stress import stress_costs
 
     summary, scenario, pops = load_run(folder)
@@ -115,7 +115,7 @@ def quench_demo(folder: Path, n_prior: int = 1000, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
     from mjx_robust import samplers
     from mjx_robust.engine import Engine
     from mjx_robust.priors import sample_n
@@ -180,7 +180,7 @@ def main(argv=None):
     ap.add_argument("--quench-demo", action="store_true")
     args = ap.parse_args(argv)
 
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
 
     name = args.scenario + (f"-{args.tag}" if args.tag else "")
     rows, demos = [], []

@@ -58,11 +58,11 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", bool(args.x64))
     import jax.numpy as jnp
 
-    from mjx_robust.grid import load_case, solve_power_flow
-    from mjx_robust.grid.case import BUS, GEN
-    from mjx_robust.grid.dispatch import line_state_prior
-    from mjx_robust.grid.reference import operating_case, runpf_quiet
-    from mjx_robust.scenarios.grid import case_data
+    from mjx_robust.systems.grid import load_case, solve_power_flow
+    from mjx_robust.systems.grid.case import BUS, GEN
+    from mjx_robust.systems.grid.dispatch import line_state_prior
+    from mjx_robust.systems.grid.reference import operating_case, runpf_quiet
+    from mjx_robust.systems.grid.scenarios import case_data
 
     report = {
         "dtype": "float64" if args.x64 else "float32",
@@ -130,7 +130,7 @@ def main(argv=None):
         report["cases"][name] = entry
         print(name, json.dumps(entry, indent=1))
     if args.out:
-        from mjx_robust.results import write_json
+        from mjx_robust.runfolder import write_json
 
         write_json(args.out, report)
 

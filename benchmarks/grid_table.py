@@ -39,9 +39,9 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
     from mjx_robust.runner import STRESS_KEY_SALT, load_run
-    from mjx_robust.scenarios.grid import dispatch_problem
+    from mjx_robust.systems.grid.scenarios import dispatch_problem
     from mjx_robust.stress import stress_costs
 
     rows = []

@@ -4,10 +4,26 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["models_dir", "model_path", "import_mjx"]
+__all__ = ["models_dir", "model_path", "import_mjx", "LazyModule"]
 
 # mujoco.mjx prints these on import when its optional Warp back end is absent (never used here)
 _MJX_IMPORT_NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
+
+
+class LazyModule:
+    """A module imported on first attribute access.
+
+    The push scene's modules name ``mujoco`` at the top but need it only when a scene is
+    built, so that reading scenario specs (``mjx-robust list``) never imports MuJoCo.
+    """
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr: str):
+        import importlib
+
+        return getattr(importlib.import_module(self._name), attr)
 
 
 def import_mjx():

@@ -1,10 +1,16 @@
 """The ``mjx-robust`` command line.
 
-    mjx-robust list
+    mjx-robust list [--json]
     mjx-robust run SCENARIO --method M --seed S --out DIR [--set key=value ...] [--resume]
     mjx-robust stress-test DIR [--samples N]
     mjx-robust validate DIR --backend cpu --samples N
     mjx-robust record DIR
+    mjx-robust matrix SCENARIO --methods mala,rmh,gd,dr --seeds 0,1,2,3 [--runs runs] [--jobs N]
+    mjx-robust plot DIR... --out PNG [--histograms PNG]
+    mjx-robust report DIR... --out REPORT.md
+
+``--import MODULE`` (repeatable, or ``MJX_ROBUST_IMPORT``) imports a module or ``.py`` file
+that registers scenarios of your own (``mjx_robust.scenarios.register``).
 
 Errors the user can fix (bad names, keys, values, folders) end with exit code 2
 and one line on stderr, never a traceback.
@@ -14,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 
@@ -45,30 +52,26 @@ def parse_sets(items: Sequence[str]) -> dict[str, str]:
 def _cmd_list(args) -> int:
     from mjx_robust import scenarios
 
-    rows = []
-    for item in scenarios.specs():
-        try:
-            sc = item.build()
-            dx, dy = sc.problem.dims()
-            rows.append(
-                (
-                    item.name,
-                    str(dx),
-                    str(dy),
-                    f"{sc.problem.failure_level:g}" if sc.problem.failure_level is not None else "-",
-                    item.description,
-                )
-            )
-        except Exception as exc:  # a scenario that cannot build still shows, with why
-            rows.append((item.name, "?", "?", "?", f"(cannot build: {exc})"))
+    rows = scenarios.listings()  # imports no scenario module, no JAX, no MuJoCo
     if args.json:
-        print(json.dumps([dict(zip(("name", "dim_x", "dim_y", "failure_level", "description"), r)) for r in rows], indent=2))
+        print(json.dumps(rows, indent=2))
         return 0
-    header = ("scenario", "dim x", "dim y", "fail at J>=", "description")
-    widths = [max(len(r[i]) for r in rows + [header]) for i in range(4)]
-    print("  ".join(h.ljust(w) for h, w in zip(header[:4], widths)) + "  " + header[4])
-    for r in rows:
-        print("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4])
+    cells = [
+        (
+            r["name"],
+            "?" if r["dim_x"] is None else str(r["dim_x"]),
+            "?" if r["dim_y"] is None else str(r["dim_y"]),
+            r["failure"],
+            r["description"],
+        )
+        for r in rows
+    ]
+    header = ("scenario", "dim x", "dim y", "failure", "description")
+    widths = [max(len(c[i]) for c in cells + [header]) for i in range(3)]
+    print("  ".join(h.ljust(w) for h, w in zip(header[:3], widths)) + "  " + header[3])
+    for c in cells:
+        print("  ".join(v.ljust(w) for v, w in zip(c[:3], widths)) + "  " + c[3])
+        print(" " * (sum(widths) + 6) + c[4])
     return 0
 
 
@@ -96,6 +99,7 @@ def _cmd_run(args) -> int:
             resume=args.resume,
             record=not args.no_record,
             on_round=progress.update if progress else None,
+            imports=args.imports or [],
         )
     finally:
         if progress:
@@ -114,7 +118,7 @@ def _cmd_run(args) -> int:
 def _cmd_stress(args) -> int:
     from mjx_robust.runner import stress_test_run
 
-    report = stress_test_run(args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices)
+    report = stress_test_run(args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices, before=not args.no_before)
     obs = report["observed"]
     line = f"stress test ({report['samples']} samples): observed q50 {obs['q50']:.4g} q99 {obs['q99']:.4g} max {obs['max']:.4g}"
     if "predicted" in report:
@@ -122,6 +126,8 @@ def _cmd_stress(args) -> int:
     if "failure_rate" in report:
         lo, hi = report["failure_rate_ci95"]
         line += f"; failure rate {report['failure_rate']:.4g} [{lo:.4g}, {hi:.4g}]"
+        if "failure_rate" in report.get("before_repair", {}):
+            line += f" (before repair {report['before_repair']['failure_rate']:.4g})"
     print(line)
     return 0
 
@@ -135,6 +141,57 @@ def _cmd_validate(args) -> int:
         f"validation of {args.run_dir} on {args.backend}: "
         + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items())
     )
+    return 0
+
+
+def _cmd_matrix(args) -> int:
+    from mjx_robust.experiments import collect, markdown_table, run_matrix
+
+    folders = run_matrix(
+        args.scenario,
+        args.methods,
+        args.seeds,
+        runs=args.runs,
+        tag=args.tag or "",
+        overrides=parse_sets(args.set or []),
+        stress_samples=args.stress_samples,
+        record=args.record,
+        jobs=args.jobs,
+        deadline_s=args.deadline_s,
+        imports=args.imports or [],
+        log=lambda msg: print(msg, file=sys.stderr, flush=True),
+    )
+    done = [f for f in folders if (f / "summary.json").exists()]
+    if done:
+        print(markdown_table(collect(done), title=f"{folders[0].parent.name}: {len(done)} of {len(folders)} runs finished"))
+    if len(done) < len(folders):
+        print(f"mjx-robust: {len(folders) - len(done)} runs not finished yet; run the same command again to resume them", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    from mjx_robust.experiments import collect, plot_curves, plot_histograms
+
+    records = collect(args.run_dirs)
+    print(f"wrote {plot_curves(records, args.out, metric=args.metric)}")
+    if args.histograms:
+        print(f"wrote {plot_histograms(records, args.histograms)}")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from mjx_robust.experiments import collect, markdown_report
+    from mjx_robust.runfolder import atomic_write_bytes
+
+    records = collect(args.run_dirs)
+    figures = dict(f.split("=", 1) for f in args.figure or [])
+    text = markdown_report(records, title=args.title, figures=figures)
+    if args.out:
+        atomic_write_bytes(args.out, text.encode())
+        print(f"wrote {args.out} ({len(records)} runs)")
+    else:
+        print(text)
     return 0
 
 
@@ -181,8 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     sub.required = True
 
-    p_list = sub.add_parser("list", help="scenarios with their dimensions")
+    p_list = sub.add_parser("list", help="scenarios with their dimensions and failures")
     p_list.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_import(p_list)
     p_list.set_defaults(func=_cmd_list)
 
     p_run = sub.add_parser("run", help="predict failures and repair the design of a scenario")
@@ -199,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
     p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_import(p_run)
     _add_distributed(p_run)
     p_run.set_defaults(func=_cmd_run)
 
@@ -207,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_st.add_argument("--samples", type=int, default=None, help="default: the scenario's stress_samples (100000)")
     p_st.add_argument("--batch", type=int, default=None, help="samples per compiled batch")
     p_st.add_argument("--devices", default="all", help="'all' (default) or a number of devices to split the samples over")
+    p_st.add_argument("--no-before", action="store_true", help="do not also test the initial design (before repair) on the same samples")
     _add_distributed(p_st)
     p_st.set_defaults(func=_cmd_stress)
 
@@ -216,11 +276,47 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
     p_val.add_argument("run_dir")
-    p_val.add_argument("--backend", choices=("cpu",), default="cpu", help="MuJoCo's CPU back end")
+    p_val.add_argument(
+        "--backend", choices=("cpu", "pypower"), default="cpu", help="cpu: MuJoCo's CPU back end (push); pypower: PYPOWER's runpf (grid)"
+    )
     p_val.add_argument("--samples", type=int, default=1000)
     p_val.add_argument("--seed", type=int, default=None, help="default: the run's seed")
     p_val.set_defaults(func=_cmd_validate)
+
+    p_mx = sub.add_parser("matrix", help="run a scenario for several methods and seeds, stress-test each, tabulate")
+    p_mx.add_argument("scenario")
+    p_mx.add_argument("--methods", default="mala,rmh,gd,dr")
+    p_mx.add_argument("--seeds", default="0,1,2,3")
+    p_mx.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
+    p_mx.add_argument("--tag", default=None, help="suffix of the matrix folder (a variant: RUNS/SCENARIO-TAG)")
+    p_mx.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every run (repeatable)")
+    p_mx.add_argument("--stress-samples", type=int, default=100_000, help="0 = no stress tests")
+    p_mx.add_argument("--jobs", type=int, default=1, help="runs at a time, each a process with one XLA CPU thread")
+    p_mx.add_argument("--deadline-s", type=float, default=None, help="stop starting runs (and interrupt them) after this many seconds")
+    p_mx.add_argument("--record", action="store_true", help="write each run's rerun recording")
+    _add_import(p_mx)
+    p_mx.set_defaults(func=_cmd_matrix)
+
+    p_pl = sub.add_parser("plot", help="training curves (mean, min/max band over seeds) and stress-test histograms")
+    p_pl.add_argument("run_dirs", nargs="+", help="run folders or folders of them (searched recursively)")
+    p_pl.add_argument("--out", required=True, help="PNG of the curves")
+    p_pl.add_argument("--histograms", default=None, help="PNG of the stress-test histograms before/after repair")
+    p_pl.add_argument("--metric", default="test_cost_mean", help="history key to plot (default test_cost_mean)")
+    p_pl.set_defaults(func=_cmd_plot)
+
+    p_rp = sub.add_parser("report", help="markdown tables of finished runs")
+    p_rp.add_argument("run_dirs", nargs="+", help="run folders or folders of them (searched recursively)")
+    p_rp.add_argument("--out", default=None, help="markdown file (default: print)")
+    p_rp.add_argument("--title", default="Results")
+    p_rp.add_argument("--figure", action="append", metavar="MATRIX:LABEL=PATH", help="a figure to show under a matrix's table")
+    p_rp.set_defaults(func=_cmd_report)
     return parser
+
+
+def _add_import(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--import", dest="imports", action="append", metavar="MODULE", help="module or .py file that registers scenarios (repeatable)"
+    )
 
 
 def _add_distributed(p: argparse.ArgumentParser) -> None:
@@ -247,6 +343,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if getattr(args, "imports", None) is not None or "MJX_ROBUST_IMPORT" in os.environ:
+            from mjx_robust.scenarios import import_plugins
+
+            import_plugins(args.imports or [])
         _maybe_distributed(args)
         return int(args.func(args) or 0)
     except MjxRobustError as exc:

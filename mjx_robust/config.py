@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from collections.abc import Mapping
 from typing import Any
 
 from mjx_robust.errors import ConfigError
 
-__all__ = ["RunConfig", "METHODS", "parse_value"]
+__all__ = ["RunConfig", "METHODS", "parse_value", "override", "fields_of", "as_dict"]
 
 #: The paper's methods, each a configuration of one engine.
 METHODS = ("mala", "rmh", "gd", "dr")
@@ -91,20 +92,9 @@ class RunConfig:
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
 
-    @classmethod
-    def field_type(cls, name: str) -> type:
-        hints = typing.get_type_hints(cls)
-        return hints[name]
-
     def replace(self, **overrides: Any) -> RunConfig:
         """A copy with ``overrides`` applied; values may be strings (parsed by field type)."""
-        fields = self.field_names()
-        values = {}
-        for key, value in overrides.items():
-            if key not in fields:
-                raise ConfigError(f"unknown config key {key!r}; known keys: {', '.join(fields)}")
-            values[key] = parse_value(key, value, self.field_type(key))
-        return dataclasses.replace(self, **values)
+        return override(self, overrides, what="run config")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -112,6 +102,85 @@ class RunConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
         return cls().replace(**dict(data))
+
+
+def _is_node(obj: Any) -> bool:
+    """A config node: a dataclass instance or a NamedTuple."""
+    return (dataclasses.is_dataclass(obj) and not isinstance(obj, type)) or (isinstance(obj, tuple) and hasattr(obj, "_fields"))
+
+
+def _node_fields(obj: Any) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(obj)) if dataclasses.is_dataclass(obj) else tuple(obj._fields)
+
+
+def _node_replace(obj: Any, values: Mapping[str, Any]) -> Any:
+    return dataclasses.replace(obj, **values) if dataclasses.is_dataclass(obj) else obj._replace(**values)
+
+
+def fields_of(obj: Any, prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    """Every leaf of a (nested) config as ``{dotted.name: (type, value)}``."""
+    hints = typing.get_type_hints(type(obj))
+    out: dict[str, tuple[Any, Any]] = {}
+    for name in _node_fields(obj):
+        value = getattr(obj, name)
+        if _is_node(value):
+            out.update(fields_of(value, f"{prefix}{name}."))
+        else:
+            out[f"{prefix}{name}"] = (hints.get(name, type(value)), value)
+    return out
+
+
+def as_dict(obj: Any) -> dict[str, Any]:
+    """A (nested) config as plain nested dicts (tuples stay tuples)."""
+    return {name: as_dict(v) if _is_node(v := getattr(obj, name)) else v for name in _node_fields(obj)}
+
+
+def _resolve(key: str, leaves: Mapping[str, Any], what: str) -> str:
+    """A key is a dotted path, or a leaf name that is unique in the tree."""
+    if key in leaves:
+        return key
+    matches = [path for path in leaves if path.rsplit(".", 1)[-1] == key]
+    if len(matches) == 1:
+        return matches[0]
+    if len(matches) > 1:
+        raise ConfigError(f"{what}: key {key!r} is ambiguous; say which: {', '.join(sorted(matches))}")
+    raise ConfigError(f"{what}: unknown key {key!r}; known keys: {', '.join(sorted(leaves))}")
+
+
+def override(obj: Any, overrides: Mapping[str, Any], *, what: str = "config") -> Any:
+    """A copy of the frozen config ``obj`` with ``overrides`` applied.
+
+    Keys are field names, dotted paths into nested configs (``sim.dt``) or, where unique in
+    the tree, bare leaf names (``dt``). Values may be strings (from ``--set``): they are
+    parsed by the field's type. Unknown or ambiguous keys and ill-typed values raise
+    :class:`ConfigError`; the config's own checks (``__post_init__``) then run as usual.
+    """
+    if not overrides:
+        return obj
+    leaves = fields_of(obj)
+    nested: dict[str, Any] = {}
+    for key, value in overrides.items():
+        path = _resolve(str(key), leaves, what)
+        kind, _ = leaves[path]
+        nested[path] = parse_value(path, value, kind)
+    return _apply(obj, nested)
+
+
+def _apply(obj: Any, values: Mapping[str, Any]) -> Any:
+    direct = {k: v for k, v in values.items() if "." not in k}
+    children: dict[str, dict[str, Any]] = {}
+    for k, v in values.items():
+        if "." in k:
+            head, rest = k.split(".", 1)
+            children.setdefault(head, {})[rest] = v
+    for head, sub in children.items():
+        direct[head] = _apply(getattr(obj, head), sub)
+    try:
+        return _node_replace(obj, direct)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{type(obj).__name__}: {exc}") from exc
 
 
 def parse_value(key: str, value: Any, kind: type) -> Any:
@@ -162,4 +231,21 @@ def parse_value(key: str, value: Any, kind: type) -> Any:
         if isinstance(value, str):
             return value
         raise ConfigError(f"{key} must be a string; got {value!r}")
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if origin in (typing.Union, types.UnionType) and type(None) in args:  # X | None
+        if value is None or (isinstance(value, str) and value.strip().lower() == "none"):
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return parse_value(key, value, inner)
+    if origin is tuple:
+        items = (
+            [v.strip() for v in value.split(",")] if isinstance(value, str) else list(value) if isinstance(value, (list, tuple)) else None
+        )
+        if items is None:
+            raise ConfigError(f"{key} must be a comma-separated tuple; got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(parse_value(key, v, args[0]) for v in items)
+        if args and len(items) != len(args):
+            raise ConfigError(f"{key} must have {len(args)} comma-separated values; got {value!r}")
+        return tuple(parse_value(key, v, a) for v, a in zip(items, args or [type(v) for v in items]))
     return value

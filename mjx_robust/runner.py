@@ -1,7 +1,10 @@
-"""Running a scenario into a run folder: checkpoints, resume, results, recording, stress test.
+"""Running a scenario into a run folder, and the commands that read a finished run.
 
-This is what ``mjx-robust run`` and ``mjx-robust stress-test`` call; it is also the
-library entry for scripts (``run_scenario``, ``stress_test_run``).
+``run_scenario`` is what ``mjx-robust run`` calls: it checks the request against the
+folder, runs Algorithm 1 with a checkpoint after every round, predicts failures for
+the initial design ("before repair"), writes the results and the recording, and
+returns the summary. ``stress_test_run``, ``validate_run`` and ``record_run`` read a
+finished run back (the folder format itself is :mod:`mjx_robust.runfolder`'s).
 """
 
 from __future__ import annotations
@@ -17,49 +20,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_robust import results as io
+from mjx_robust import runfolder as io
 from mjx_robust import sharding
-from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState
+from mjx_robust.engine import HISTORY_KEYS, Engine, RunResult
 from mjx_robust.errors import ConfigError, RunDirError
-from mjx_robust.scenarios import Scenario, load
-from mjx_robust.scenarios.base import Artifacts
+from mjx_robust.runfolder import RunFolder
+from mjx_robust.scenarios import Artifacts, Scenario, import_plugins, load
 from mjx_robust.stress import stress_test
 
-__all__ = [
-    "run_scenario",
-    "stress_test_run",
-    "validate_run",
-    "record_run",
-    "load_run",
-    "load_artifacts",
-    "versions",
-    "device_info",
-    "RunFolder",
-]
+__all__ = ["run_scenario", "stress_test_run", "validate_run", "record_run", "load_run", "versions", "device_info", "RunFolder"]
 
 STRESS_KEY_SALT = 0x57E55  # the stress test's samples come from fold_in(key(seed), salt)
 BEFORE_KEY_SALT = 0xBEF0  # the "before repair" prediction's key
 
 
 def versions() -> dict[str, str]:
-    out = {"python": platform.python_version(), "jax": jax.__version__}
-    for name in ("jaxlib", "mujoco", "mujoco_mjx", "blackjax", "rerun"):
+    """Versions of the packages a result depends on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "rerun-sdk", "mjx_robust"):
         try:
-            if name == "mujoco_mjx":
-                from importlib.metadata import version
-
-                out[name] = version("mujoco-mjx")
-            elif name == "rerun":
-                from importlib.metadata import version
-
-                out[name] = version("rerun-sdk")
-            else:
-                out[name] = __import__(name).__version__
-        except Exception:  # not installed: leave it out
+            out[dist.replace("-", "_")] = version(dist)
+        except PackageNotFoundError:  # not installed: leave it out
             pass
-    from mjx_robust import __version__
-
-    out["mjx_robust"] = __version__
     return out
 
 
@@ -74,80 +58,18 @@ def device_info() -> dict[str, Any]:
     }
 
 
-class RunFolder:
-    """Paths of a run folder."""
-
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-
-    request = property(lambda self: self.path / "run.json")
-    checkpoint = property(lambda self: self.path / "checkpoint.npz")
-    history = property(lambda self: self.path / "history.npz")
-    populations = property(lambda self: self.path / "populations.npz")
-    summary = property(lambda self: self.path / "summary.json")
-    stress = property(lambda self: self.path / "stress_test.json")
-    validation = property(lambda self: self.path / "validation.json")
-    recording = property(lambda self: self.path / "failures.rrd")
+def _request(scenario_name: str, method: str | None, seed: int, overrides: Mapping[str, Any], imports: list[str]) -> dict[str, Any]:
+    request = {"scenario": scenario_name, "method": method, "seed": int(seed), "overrides": {k: str(v) for k, v in overrides.items()}}
+    if imports:
+        request["imports"] = list(imports)
+    return request
 
 
-def _is_writer() -> bool:
-    return sharding.is_writer()
-
-
-def _state_arrays(state: EngineState) -> dict[str, np.ndarray]:
-    state = sharding.to_host(state)
-    arrays = io.flatten_trees({"designs": state.designs, "failures": state.failures})
-    arrays["step_size_design"] = np.asarray(state.step_size_design)
-    arrays["step_size_failure"] = np.asarray(state.step_size_failure)
-    arrays["best_index"] = np.asarray(state.best_index)
-    return arrays
-
-
-def _load_state(arrays: Mapping[str, np.ndarray], scenario: Scenario) -> EngineState:
-    x_like = scenario.problem.design_shape()
-    y_like = scenario.problem.failure_shape()
-    return EngineState(
-        designs=jax.tree.map(jnp.asarray, io.unflatten_tree(arrays, "designs", x_like)),
-        failures=jax.tree.map(jnp.asarray, io.unflatten_tree(arrays, "failures", y_like)),
-        step_size_design=jnp.asarray(arrays["step_size_design"], jnp.float32),
-        step_size_failure=jnp.asarray(arrays["step_size_failure"], jnp.float32),
-        best_index=jnp.asarray(arrays["best_index"], jnp.int32),
-    )
-
-
-def _request(scenario_name: str, method: str | None, seed: int, overrides: Mapping[str, Any]) -> dict[str, Any]:
-    return {"scenario": scenario_name, "method": method, "seed": int(seed), "overrides": {k: str(v) for k, v in overrides.items()}}
-
-
-def run_scenario(
-    scenario_name: str,
-    out: str | os.PathLike,
-    *,
-    method: str | None = None,
-    seed: int = 0,
-    overrides: Mapping[str, Any] | None = None,
-    resume: bool = False,
-    record: bool = True,
-    on_round: Callable[[int, int, dict[str, list[float]]], None] | None = None,
-) -> dict[str, Any]:
-    """Run a scenario into folder ``out`` and return its summary.
-
-    ``overrides`` are run-config keys or scenario parameters (strings are parsed).
-    With ``resume=True`` an interrupted run in ``out`` continues from its last
-    checkpoint; the request (scenario, method, seed, overrides) must match.
-    ``on_round(k, K, history)`` is called after every round (progress display).
-    """
-    overrides = dict(overrides or {})
-    if method is not None:
-        overrides["method"] = method
-    folder = RunFolder(out)
-    request = _request(scenario_name, method, seed, overrides)
-    scenario = load(scenario_name, **overrides)
-    cfg = scenario.config
-
+def _check_folder(folder: RunFolder, request: Mapping[str, Any], resume: bool) -> dict[str, Any] | None:
+    """Refuse a folder the request cannot use; returns the finished summary to report, if any."""
     if folder.path.exists() and not folder.path.is_dir():
         raise RunDirError(f"{folder.path} exists and is not a folder")
-    if folder.summary.exists():
+    if folder.is_finished():
         if resume:
             return io.read_json(folder.summary)
         raise RunDirError(f"{folder.path} already holds a finished run (summary.json); choose another --out")
@@ -160,99 +82,136 @@ def run_scenario(
                 raise RunDirError(f"cannot resume {folder.path}: it was started with {key}={stored.get(key)!r}, not {request[key]!r}")
     elif resume and folder.path.exists() and any(folder.path.iterdir()):
         raise RunDirError(f"cannot resume {folder.path}: it has no run.json")
+    return None
 
-    # every process has checked the folder before process 0 writes to it
-    sharding.barrier("mjx_robust:run-folder-checked")
-    if _is_writer():
-        folder.path.mkdir(parents=True, exist_ok=True)
-        if not folder.request.exists():
-            io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": dict(scenario.params)})
 
-    key = jax.random.key(seed)
-    engine = Engine(scenario.problem, cfg)
+def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[RunResult, float, int]:
+    """The K rounds, checkpointed after each; resumes from the folder's checkpoint if there is one.
+
+    Returns the result, the seconds spent before this process resumed (0 for a fresh run)
+    and the round it resumed at.
+    """
     t_start = time.perf_counter()
-
-    # -- main rounds, checkpointed --------------------------------------------------
     state, start_round, history, elapsed = None, 0, None, 0.0
     if folder.checkpoint.exists():
-        ck = io.read_npz(folder.checkpoint)
-        state = _load_state(ck, scenario)
-        start_round = int(ck["next_round"])
-        # a key added to the history after the checkpoint was written reads as NaN rounds
-        history = {
-            name: ck[f"history/{name}"].tolist() if f"history/{name}" in ck else [float("nan")] * start_round for name in HISTORY_KEYS
-        }
-        elapsed = float(ck["elapsed"])
-    resumed_at = start_round
+        state, start_round, history, elapsed = folder.read_checkpoint(engine.problem, HISTORY_KEYS)
 
-    def checkpoint(k: int, new_state: EngineState, hist: dict[str, list[float]]) -> None:
-        arrays = _state_arrays(new_state)  # a collective when processes share the state: all take part
-        if _is_writer():
-            arrays["next_round"] = np.asarray(k + 1)
-            arrays["elapsed"] = np.asarray(elapsed + time.perf_counter() - t_start)
-            for name in HISTORY_KEYS:
-                arrays[f"history/{name}"] = np.asarray(hist[name], dtype=np.float64)
-            io.write_npz(folder.checkpoint, arrays)
+    def checkpoint(k: int, new_state, hist: dict[str, list[float]]) -> None:
+        arrays_state = sharding.to_host(new_state)  # a collective when processes share the state: all take part
+        if sharding.is_writer():
+            folder.write_checkpoint(arrays_state, k + 1, elapsed + time.perf_counter() - t_start, hist)
         if on_round is not None:
             on_round(k, cfg.rounds, hist)
 
-    if start_round < cfg.rounds or state is None:
-        result = engine.run(key, state=state, start_round=start_round, history=history, callback=checkpoint)
-    else:  # checkpoint of the last round exists: rebuild the result without running
-        result = engine.run(key, state=state, start_round=cfg.rounds, history=history)
-    main_wall = elapsed + time.perf_counter() - t_start
+    # a checkpoint of the last round rebuilds the result without running (start_round == rounds)
+    result = engine.run(key, state=state, start_round=start_round, history=history, callback=checkpoint)
+    return result, elapsed, start_round
 
-    # -- "before repair": failures predicted for the initial design alone -------------
-    initial_design = jax.tree.map(lambda leaf: leaf[_initial_best(engine, result, key)], result.initial_designs)
-    before_failures = None
-    if cfg.method != "dr":
-        before_rounds = cfg.rounds if cfg.before_rounds < 0 else cfg.before_rounds
-        if before_rounds > 0:
-            before_cfg = cfg.replace(rounds=before_rounds, quench_rounds=min(cfg.quench_rounds, before_rounds), n_designs=1)
-            designs = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], initial_design)
-            before = Engine(scenario.problem, before_cfg, mode="predict", designs=designs).run(jax.random.fold_in(key, BEFORE_KEY_SALT))
-            before_failures = before.failures
-    if before_failures is None:  # DR predicts nothing, and before_rounds=0 skips it: prior samples stand in
-        before_failures = result.initial_failures
+
+def _initial_best(engine: Engine, result: RunResult) -> int:
+    """The initial population's best design by its (untempered) posterior on the initial failures."""
+    ld = np.asarray(jax.jit(jax.vmap(engine.repair_logdensity(result.initial_failures, 1.0)))(result.initial_designs))
+    return int(np.argmax(np.where(np.isfinite(ld), ld, -np.inf)))
+
+
+def _before_repair(scenario: Scenario, engine: Engine, result: RunResult, key) -> tuple[Any, Any]:
+    """The initial design, and the failures predicted for it alone (prior samples for DR)."""
+    cfg = scenario.config
+    initial_design = jax.tree.map(lambda leaf: leaf[_initial_best(engine, result)], result.initial_designs)
+    rounds = cfg.rounds if cfg.before_rounds < 0 else cfg.before_rounds
+    if cfg.method == "dr" or rounds == 0:  # DR predicts nothing; before_rounds=0 skips it: prior samples stand in
+        return initial_design, result.initial_failures
+    before_cfg = cfg.replace(rounds=rounds, quench_rounds=min(cfg.quench_rounds, rounds), n_designs=1)
+    designs = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], initial_design)
+    before = Engine(scenario.problem, before_cfg, mode="predict", designs=designs).run(jax.random.fold_in(key, BEFORE_KEY_SALT))
+    return initial_design, before.failures
+
+
+def _cost_stats(costs: np.ndarray, values: bool = False) -> dict[str, Any]:
+    out: dict[str, Any] = {"min": float(np.min(costs)), "mean": float(np.mean(costs)), "max": float(np.max(costs))}
+    if values:
+        out["values"] = costs.tolist()
+    return out
+
+
+def run_scenario(
+    scenario_name: str,
+    out: str | os.PathLike,
+    *,
+    method: str | None = None,
+    seed: int = 0,
+    overrides: Mapping[str, Any] | None = None,
+    resume: bool = False,
+    record: bool = True,
+    on_round: Callable[[int, int, dict[str, list[float]]], None] | None = None,
+    imports: list[str] | tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """Run a scenario into folder ``out`` and return its summary.
+
+    ``overrides`` are run-config keys or scenario parameters (strings are parsed).
+    With ``resume=True`` an interrupted run in ``out`` continues from its last
+    checkpoint; the request (scenario, method, seed, overrides) must match.
+    ``on_round(k, K, history)`` is called after every round (progress display).
+    ``imports`` are modules that register user scenarios (recorded in the folder).
+    """
+    imports = import_plugins(list(imports))
+    overrides = dict(overrides or {})
+    if method is not None:
+        overrides["method"] = method
+    folder = RunFolder(out)
+    request = _request(scenario_name, method, seed, overrides, imports)
+    scenario = load(scenario_name, **overrides)
+    cfg = scenario.config
+    finished = _check_folder(folder, request, resume)
+    if finished is not None:
+        return finished
+
+    sharding.barrier("mjx_robust:run-folder-checked")  # every process has checked the folder before process 0 writes
+    if sharding.is_writer():
+        folder.path.mkdir(parents=True, exist_ok=True)
+        if not folder.request.exists():
+            io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
+
+    key = jax.random.key(seed)
+    t_start = time.perf_counter()
+    engine = Engine(scenario.problem, cfg)
+    result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round)
+    main_wall = earlier + time.perf_counter() - t_start
+    initial_design, before_failures = _before_repair(scenario, engine, result, key)
 
     problem = scenario.problem
     cost_of = jax.jit(jax.vmap(problem.value, in_axes=(None, 0)))
     pred_costs = np.asarray(cost_of(result.design, result.failures), dtype=np.float64)
     before_costs = np.asarray(cost_of(initial_design, before_failures), dtype=np.float64)
-
-    if _is_writer():
-        io.write_npz(folder.history, {k: v for k, v in result.history.items()})
+    artifacts = Artifacts(
+        initial_design=initial_design,
+        before_failures=before_failures,
+        design=result.design,
+        failures=result.failures,
+        history=result.history,
+    )
+    if sharding.is_writer():
+        io.write_npz(folder.history, dict(result.history))
+        trees = {
+            "design": result.design,
+            "designs": result.designs,
+            "failures": result.failures,
+            "initial_design": initial_design,
+            "initial_designs": result.initial_designs,
+            "initial_failures": result.initial_failures,
+            "before_failures": before_failures,
+        }
         io.write_npz(
             folder.populations,
             {
-                **io.flatten_trees(
-                    {
-                        "design": result.design,
-                        "designs": result.designs,
-                        "failures": result.failures,
-                        "initial_design": initial_design,
-                        "initial_designs": result.initial_designs,
-                        "initial_failures": result.initial_failures,
-                        "before_failures": before_failures,
-                    }
-                ),
+                **io.flatten_trees(trees),
                 "failure_costs": pred_costs,
                 "before_failure_costs": before_costs,
                 "best_index": np.asarray(int(result.state.best_index)),
             },
         )
         if record:
-            from mjx_robust.recording import recording
-
-            artifacts = Artifacts(
-                initial_design=initial_design,
-                initial_failures=before_failures,
-                design=result.design,
-                failures=result.failures,
-                history=result.history,
-            )
-            with recording(folder.recording, application_id="mjx_robust"):
-                scenario.record(artifacts)
+            _write_recording(folder, scenario, artifacts)
 
     hist = result.history
     summary = {
@@ -261,60 +220,42 @@ def run_scenario(
         "method": cfg.method,
         "seed": int(seed),
         "config": cfg.to_dict(),
-        "params": dict(scenario.params),
+        "params": scenario.params_dict(),
         "overrides": request["overrides"],
+        **({"imports": imports} if imports else {}),
         "dims": dict(zip(("design", "failure"), problem.dims())),
         "failure_level": problem.failure_level,
+        "failure": scenario.spec.failure,
         "device": {**device_info(), "devices_used": engine.device_count},
         "versions": versions(),
-        "wall_time_s": time.perf_counter() - t_start + elapsed,
+        "wall_time_s": earlier + time.perf_counter() - t_start,
         "main_wall_time_s": main_wall,
-        "resumed_at_round": resumed_at if resumed_at else None,
-        "final": {
-            "test_cost_mean": hist["test_cost_mean"][-1],
-            "test_cost_max": hist["test_cost_max"][-1],
-            "test_failure_rate": hist["test_failure_rate"][-1],
-        },
-        "predicted_failure_costs": {
-            "min": float(np.min(pred_costs)),
-            "mean": float(np.mean(pred_costs)),
-            "max": float(np.max(pred_costs)),
-            "values": pred_costs.tolist(),
-        },
-        "before_repair_failure_costs": {
-            "min": float(np.min(before_costs)),
-            "mean": float(np.mean(before_costs)),
-            "max": float(np.max(before_costs)),
-        },
+        "resumed_at_round": resumed_at or None,
+        "final": {name: hist[name][-1] for name in ("test_cost_mean", "test_cost_max", "test_failure_rate")},
+        "predicted_failure_costs": _cost_stats(pred_costs, values=True),
+        "before_repair_failure_costs": _cost_stats(before_costs),
     }
-    if _is_writer():
+    if sharding.is_writer():
         io.write_json(folder.summary, summary)
         if folder.checkpoint.exists():
             folder.checkpoint.unlink()
     return io.jsonable(summary)
 
 
-def _initial_best(engine: Engine, result, key) -> int:
-    """The initial population's best design by its (untempered) posterior on the initial failures."""
-    ld = jax.jit(jax.vmap(engine.repair_logdensity(result.initial_failures, 1.0)))(result.initial_designs)
-    ld = np.where(np.isfinite(np.asarray(ld)), np.asarray(ld), -np.inf)
-    return int(np.argmax(ld))
+def _write_recording(folder: RunFolder, scenario: Scenario, artifacts: Artifacts) -> None:
+    from mjx_robust.recording import recording
+
+    with recording(folder.recording, application_id="mjx_robust"):
+        scenario.record(artifacts)
 
 
-def load_run(path: str | os.PathLike) -> tuple[dict[str, Any], Scenario, dict[str, np.ndarray]]:
-    """(summary, rebuilt scenario, populations arrays) of a finished run folder."""
+def load_run(path: str | os.PathLike) -> tuple[dict[str, Any], Scenario, RunFolder]:
+    """(summary, rebuilt scenario, folder) of a finished run."""
     folder = RunFolder(path)
-    if not folder.path.is_dir():
-        raise RunDirError(f"{folder.path} is not a run folder (no such directory)")
-    summary = io.read_json(folder.summary)
-    try:
-        overrides = dict(summary["overrides"])
-        name = summary["scenario"]
-    except (KeyError, TypeError) as exc:
-        raise RunDirError(f"{folder.summary} lacks the scenario or overrides ({exc})") from exc
-    scenario = load(name, **overrides)
-    pops = io.read_npz(folder.populations)
-    return summary, scenario, pops
+    summary = folder.read_summary()
+    import_plugins(list(summary.get("imports", [])))
+    scenario = load(summary["scenario"], **dict(summary["overrides"]))
+    return summary, scenario, folder
 
 
 def stress_test_run(
@@ -324,23 +265,33 @@ def stress_test_run(
     batch: int | None = None,
     seed: int | None = None,
     devices: str | int = "all",
+    before: bool = True,
 ) -> dict[str, Any]:
-    """Stress-test the design of a finished run; writes and returns ``stress_test.json``."""
-    summary, scenario, pops = load_run(path)
+    """Stress-test the design of a finished run; writes and returns ``stress_test.json``.
+
+    With ``before`` the initial design (before repair) is tested on the same samples too.
+    """
+    summary, scenario, folder = load_run(path)
     cfg = scenario.config
     n = cfg.stress_samples if samples is None else int(samples)
     if n < 1:
         raise ConfigError(f"--samples must be >= 1; got {n}")
+    if batch is not None and batch < 1:
+        raise ConfigError(f"--batch must be >= 1; got {batch}")
     problem = scenario.problem
+    pops = folder.read_populations()
     design = io.unflatten_tree(pops, "design", problem.design_shape())
     failures = io.unflatten_tree(pops, "failures", problem.failure_shape())
+    initial = io.unflatten_tree(pops, "initial_design", problem.design_shape()) if before else None
     seed = int(summary["seed"]) if seed is None else int(seed)
     key = jax.random.fold_in(jax.random.key(seed), STRESS_KEY_SALT)
     t0 = time.perf_counter()
     count = sharding.resolve_device_count(devices, ())  # batches are padded to a multiple of the count
     mesh = sharding.make_mesh(count)
     spec = sharding.chain_sharding(mesh) if mesh is not None else None
-    report = stress_test(problem, design, key, n=n, batch=batch or cfg.stress_batch, predicted_failures=failures, sharding=spec)
+    report = stress_test(
+        problem, design, key, n=n, batch=batch or cfg.stress_batch, predicted_failures=failures, baseline_design=initial, sharding=spec
+    )
     report.update(
         {
             "scenario": summary["scenario"],
@@ -351,37 +302,19 @@ def stress_test_run(
             "device": {**device_info(), "devices_used": count},
         }
     )
-    if _is_writer():
-        io.write_json(RunFolder(path).stress, report)
+    if sharding.is_writer():
+        io.write_json(folder.stress, report)
     return io.jsonable(report)
 
 
-def load_artifacts(scenario: Scenario, summary: Mapping[str, Any], pops: Mapping[str, np.ndarray]) -> Artifacts:
-    """The before/after designs and failures of a finished run, as the recorder sees them."""
-    problem = scenario.problem
-    x_like, y_like = problem.design_shape(), problem.failure_shape()
-    history = io.read_npz(Path(summary["_folder"]) / "history.npz") if "_folder" in summary else {}
-    return Artifacts(
-        initial_design=io.unflatten_tree(pops, "initial_design", x_like),
-        initial_failures=io.unflatten_tree(pops, "before_failures", y_like),
-        design=io.unflatten_tree(pops, "design", x_like),
-        failures=io.unflatten_tree(pops, "failures", y_like),
-        history=history,
-    )
-
-
 def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int = 1000, seed: int | None = None) -> dict[str, Any]:
-    """Replay a finished run's initial and repaired designs on another back end.
-
-    Delegates to the scenario's ``validate`` hook; writes ``validation.json``.
-    """
-    summary, scenario, pops = load_run(path)
+    """Replay a finished run's initial and repaired designs on another back end (``validation.json``)."""
+    summary, scenario, folder = load_run(path)
     if scenario.spec.validate is None:
         raise ConfigError(f"scenario {scenario.name} has no validation on another back end")
     if samples < 1:
         raise ConfigError(f"--samples must be >= 1; got {samples}")
-    summary = {**summary, "_folder": str(path)}
-    artifacts = load_artifacts(scenario, summary, pops)
+    artifacts = folder.artifacts(scenario.problem)
     seed = int(summary["seed"]) if seed is None else int(seed)
     t0 = time.perf_counter()
     report = scenario.spec.validate(scenario, artifacts, backend, int(samples), seed)
@@ -394,19 +327,14 @@ def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int 
         "backend": backend,
         "wall_time_s": time.perf_counter() - t0,
     }
-    if _is_writer():
-        io.write_json(RunFolder(path).validation, report)
+    if sharding.is_writer():
+        io.write_json(folder.validation, report)
     return io.jsonable(report)
 
 
 def record_run(path: str | os.PathLike) -> Path:
     """(Re)write ``failures.rrd`` of a finished run (e.g. one run elsewhere with ``--no-record``)."""
-    from mjx_robust.recording import recording
-
-    summary, scenario, pops = load_run(path)
-    artifacts = load_artifacts(scenario, {**summary, "_folder": str(path)}, pops)
-    folder = RunFolder(path)
-    if _is_writer():
-        with recording(folder.recording, application_id="mjx_robust"):
-            scenario.record(artifacts)
+    summary, scenario, folder = load_run(path)
+    if sharding.is_writer():
+        _write_recording(folder, scenario, folder.artifacts(scenario.problem))
     return folder.recording

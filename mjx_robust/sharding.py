@@ -177,7 +177,3 @@ def initialize_distributed(coordinator: str | None = None, num_processes: int | 
     if os.environ.get("JAX_PLATFORMS", "").startswith("cpu") or jax.config.jax_platforms == "cpu":
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
-
-
-def padded_size(n: int, count: int) -> int:
-    return int(math.ceil(n / count) * count)

@@ -17,7 +17,7 @@ import numpy as np
 
 from mjx_robust.problem import Problem
 
-__all__ = ["stress_test", "stress_costs", "wilson_interval", "QUANTILES"]
+__all__ = ["stress_test", "stress_costs", "wilson_interval", "histogram", "QUANTILES"]
 
 QUANTILES = (50.0, 90.0, 99.0, 99.9)
 
@@ -75,6 +75,36 @@ def stress_costs(
     return np.concatenate(costs)[:n].astype(np.float64), np.concatenate(failed)[:n].astype(bool)
 
 
+def _observed(costs: np.ndarray) -> dict[str, float]:
+    nonfinite = ~np.isfinite(costs)
+    worst = np.where(nonfinite, np.inf, costs)
+    return {
+        "mean": float(np.mean(costs[~nonfinite])) if (~nonfinite).any() else float("nan"),
+        "min": float(np.min(worst)),
+        **{f"q{q:g}": _quantile(worst, q) for q in QUANTILES},
+        "max": float(np.max(worst)),
+    }
+
+
+def _rate(failed: np.ndarray) -> dict[str, Any]:
+    fails, n = int(np.sum(failed)), int(failed.size)
+    lo, hi = wilson_interval(fails, n)
+    return {"failures": fails, "failure_rate": fails / n, "failure_rate_ci95": [lo, hi]}
+
+
+def histogram(*cost_arrays: np.ndarray, bins: int = 60) -> dict[str, Any]:
+    """Counts of the finite costs of each array on common edges (non-finite ones counted apart)."""
+    finite = [c[np.isfinite(c)] for c in cost_arrays]
+    pooled = np.concatenate([f for f in finite if f.size]) if any(f.size for f in finite) else np.zeros(1)
+    lo, hi = float(pooled.min()), float(pooled.max())
+    edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
+    return {
+        "edges": edges.tolist(),
+        "counts": [np.histogram(f, edges)[0].tolist() for f in finite],
+        "nonfinite": [int((~np.isfinite(c)).sum()) for c in cost_arrays],
+    }
+
+
 def stress_test(
     problem: Problem,
     design: Any,
@@ -83,6 +113,7 @@ def stress_test(
     n: int = 100_000,
     batch: int = 10_000,
     predicted_failures: Any | None = None,
+    baseline_design: Any | None = None,
     sharding=None,
 ) -> dict[str, Any]:
     """Evaluate ``design`` on ``n`` prior samples and compare with its predicted failures.
@@ -92,21 +123,14 @@ def stress_test(
     samples whose cost exceeds the worst predicted failure), and the failure rate
     (the problem's failure: ``J >= failure_level`` or its predicate) with a 95 % Wilson
     interval. A non-finite cost counts as a failure and as worse than any prediction;
-    their number is reported.
+    their number is reported. With ``baseline_design`` (e.g. the design before repair)
+    the same samples are evaluated for it too (``before_repair``), and ``histogram``
+    holds both cost histograms on common bins.
     """
     costs, failed = stress_costs(problem, design, key, n, batch, sharding)
     nonfinite = ~np.isfinite(costs)
     worst = np.where(nonfinite, np.inf, costs)
-    report: dict[str, Any] = {
-        "samples": int(n),
-        "nonfinite": int(nonfinite.sum()),
-        "observed": {
-            "mean": float(np.mean(costs[~nonfinite])) if (~nonfinite).any() else float("nan"),
-            "min": float(np.min(worst)),
-            **{f"q{q:g}": _quantile(worst, q) for q in QUANTILES},
-            "max": float(np.max(worst)),
-        },
-    }
+    report: dict[str, Any] = {"samples": int(n), "nonfinite": int(nonfinite.sum()), "observed": _observed(costs)}
     if predicted_failures is not None:
         pred = np.asarray(jax.vmap(lambda y: problem.value(design, y))(predicted_failures), dtype=np.float64)
         pred_worst = float(np.max(np.where(np.isfinite(pred), pred, np.inf)))
@@ -118,10 +142,19 @@ def stress_test(
         }
         report["p_worse_than_predicted"] = float(np.mean(worst > pred_worst))
     if problem.defines_failure:
-        fails = int(np.sum(failed))
-        lo, hi = wilson_interval(fails, n)
         report["failure_level"] = None if problem.failure_level is None else float(problem.failure_level)
         report["failure_predicate"] = problem.failure_fn is not None
-        report["failure_rate"] = fails / n
-        report["failure_rate_ci95"] = [lo, hi]
+        rate = _rate(failed)
+        report["failure_rate"], report["failure_rate_ci95"] = rate["failure_rate"], rate["failure_rate_ci95"]
+    hist_arrays = [costs]
+    if baseline_design is not None:
+        base_costs, base_failed = stress_costs(problem, baseline_design, key, n, batch, sharding)
+        report["before_repair"] = {"observed": _observed(base_costs), "nonfinite": int((~np.isfinite(base_costs)).sum())}
+        if problem.defines_failure:
+            report["before_repair"].update(_rate(base_failed))
+        hist_arrays.append(base_costs)
+    h = histogram(*hist_arrays)
+    report["histogram"] = {"edges": h["edges"], "after": h["counts"][0], "after_nonfinite": h["nonfinite"][0]}
+    if baseline_design is not None:
+        report["histogram"].update({"before": h["counts"][1], "before_nonfinite": h["nonfinite"][1]})
     return report

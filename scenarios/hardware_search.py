@@ -22,9 +22,9 @@ from pathlib import Path
 import jax
 
 import mjx_robust as mr
-from mjx_robust import results as io
+from mjx_robust import runfolder as io
 from mjx_robust.recording import recording
-from mjx_robust.scenarios.base import Artifacts
+from mjx_robust.scenarios import Artifacts
 
 
 def main(argv=None):

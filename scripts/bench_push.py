@@ -110,8 +110,8 @@ def bench_cpu(setup, problem, episodes, key):
     at the MJX settings and at validation's accurate settings, and raw ``mj_step``."""
     import mujoco
 
-    from mjx_robust.push.cpu import CpuSettings, cpu_model, run_cpu_episode
-    from mjx_robust.push.scene import ObjectParams
+    from mjx_robust.systems.push.cpu import CpuSettings, cpu_model, run_cpu_episode
+    from mjx_robust.systems.push.scene import ObjectParams
 
     ep = setup.episode
     p = setup.params
@@ -171,9 +171,9 @@ def bench_cpu(setup, problem, episodes, key):
 
 
 def main(argv=None) -> int:
-    from mjx_robust import results
-    from mjx_robust.push.problem import make_problem, make_push
+    from mjx_robust import runfolder as results
     from mjx_robust.runner import device_info, versions
+    from mjx_robust.systems.push.scenarios import make_problem, make_push
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(

@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from mjx_robust import xla_cpu  # noqa: E402
 
@@ -31,7 +30,7 @@ xla_cpu.apply()  # CPU work-arounds before JAX starts (mjx_robust/xla_cpu.py)
 import jax  # noqa: E402
 
 import mjx_robust as mr  # noqa: E402
-from mjx_robust import results as io  # noqa: E402
+from mjx_robust import runfolder as io  # noqa: E402
 from mjx_robust.engine import Engine  # noqa: E402
 from mjx_robust.runner import device_info, versions  # noqa: E402
 
@@ -106,7 +105,9 @@ def main(argv=None):
         if row["round_s"] > args.max_seconds:
             print(f"stopping: a round took {row['round_s']:.1f} s > {args.max_seconds} s", flush=True)
             break
-    out = Path(args.json) if args.json else ROOT / "benchmarks" / f"bench_round_{dev['platform']}_{args.scenario}_{args.mode}.json"
+    out = (
+        Path(args.json) if args.json else ROOT / "benchmarks" / "round" / f"bench_round_{dev['platform']}_{args.scenario}_{args.mode}.json"
+    )
     io.write_json(
         out, {"device": dev, "versions": versions(), "scenario": args.scenario, "mode": args.mode, "overrides": overrides, "rows": rows}
     )

@@ -24,7 +24,6 @@ import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 WORKER = textwrap.dedent(
     """
@@ -118,10 +117,10 @@ def main(argv=None):
             f"{r['devices']:>8} {r['stress_s']:>10.3f} {s_up:>9.2f} {s_up / r['devices']:>6.2f} {r['round_s']:>10.3f} "
             f"{r_up:>9.2f} {r_up / r['devices']:>6.2f} {str(r['agrees_with_one_device']):>7}"
         )
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
     from mjx_robust.runner import versions
 
-    out = Path(args.json) if args.json else ROOT / "benchmarks" / f"bench_sharding_{args.platform}.json"
+    out = Path(args.json) if args.json else ROOT / "benchmarks" / "sharding" / f"bench_sharding_{args.platform}.json"
     io.write_json(
         out,
         {

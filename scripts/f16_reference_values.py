@@ -11,23 +11,21 @@ aliases it to ``jnp.trunc`` (the same function: rounding toward zero) before
 importing the package. The states are the trim point and random perturbations
 across the flight envelope (all angles, Mach 0.2-0.9, afterburner on and off,
 saturated actuators); the reference outputs are written in float64 with the
-inputs, and ``tests/test_f16.py`` compares ``mjx_robust.f16`` with them.
+inputs, and ``tests/test_f16.py`` compares ``mjx_robust.systems.f16`` with them.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def reference_cases(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from mjx_robust.f16.control import TRIM_REFERENCE, TRIM_STATE
+    from mjx_robust.systems.f16.control import TRIM_REFERENCE, TRIM_STATE
 
     rng = np.random.default_rng(seed)
     states, refs = [TRIM_STATE.copy()], [TRIM_REFERENCE.copy()]
@@ -65,7 +63,7 @@ def main() -> None:
         jnp.fix = jnp.trunc  # removed from JAX 0.10; identical semantics
     from jax_f16.highlevel.controlled_f16 import controlled_f16
 
-    from mjx_robust import results
+    from mjx_robust import runfolder as results
 
     states, refs = reference_cases(args.cases, args.seed)
     outs = jax.jit(jax.vmap(controlled_f16))(jnp.asarray(states), jnp.asarray(refs))

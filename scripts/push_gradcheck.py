@@ -3,7 +3,7 @@
 
 For a few (plan, object) cases, the derivative of ``J`` with respect to each of the seven
 physics inputs ``(z, F, h, r, m, mu, h_com)`` by autodiff (forward mode through MJX inside the
-episode's ``custom_vjp``, :mod:`mjx_robust.push.episode`) is compared with
+episode's ``custom_vjp``, :mod:`mjx_robust.systems.push.episode`) is compared with
 
 * central differences at a step of 1e-2 of the input's range (``--rel-step``), and
 * least-squares and Theil-Sen (median of pairwise slopes) slopes of ``J`` over ``--points``
@@ -52,10 +52,10 @@ def _theil_sen(x, y):
 
 
 def main(argv=None) -> int:
-    from mjx_robust import results
-    from mjx_robust.push.problem import make_push
-    from mjx_robust.push.scene import ObjectParams
+    from mjx_robust import runfolder as results
     from mjx_robust.runner import device_info, versions
+    from mjx_robust.systems.push.scenarios import make_push
+    from mjx_robust.systems.push.scene import ObjectParams
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rel-step", type=float, default=1e-2, help="central-difference step, fraction of each input's range")
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     out = np.asarray(outcome(jnp.asarray(batch)), np.float64)
     t_fwd = time.perf_counter() - t0
-    from mjx_robust.push.episode import Outcome, cost_from_outcome
+    from mjx_robust.systems.push.episode import Outcome, cost_from_outcome
 
     j = cost_from_outcome(Outcome(out[:, 0], out[:, 1]), ep.task).reshape(n_case, n_in, 2 + k)
     report = {

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mjx_robust as mr
-from mjx_robust import results as io
+from mjx_robust import runfolder as io
 from mjx_robust.cli import main
 from mjx_robust.recording import entity_paths
 from mjx_robust.stress import stress_costs, stress_test, wilson_interval

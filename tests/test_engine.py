@@ -7,7 +7,7 @@ import pytest
 
 import mjx_robust as mr
 from mjx_robust.engine import Engine, tempering_schedule
-from mjx_robust.scenarios.toy import failure_posterior, repair_posterior
+from mjx_robust.systems.toy.model import failure_posterior, repair_posterior
 
 Z = 5.0  # tolerance in Monte-Carlo standard errors (false alarm ~ 6e-7 per check)
 
@@ -210,7 +210,7 @@ def test_user_problem_with_pytree_design_and_custom_prior():
 def test_bad_inputs_raise_clear_errors():
     with pytest.raises(mr.ConfigError, match="step_size_design"):
         mr.RunConfig(step_size_design=-1.0)
-    with pytest.raises(mr.ConfigError, match="unknown config key 'roundz'"):
+    with pytest.raises(mr.ConfigError, match="unknown key 'roundz'"):
         mr.RunConfig().replace(roundz=3)
     with pytest.raises(mr.ConfigError, match="rounds must be an integer"):
         mr.RunConfig().replace(rounds="ten")

@@ -5,18 +5,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_robust.envs.bezier import bernstein_basis, bezier, bezier_points
-from mjx_robust.envs.graph import (
+from mjx_robust.errors import ConfigError
+from mjx_robust.systems.common import (
     algebraic_connectivity,
+    bernstein_basis,
+    bezier,
+    bezier_points,
     complement_basis,
     eigvalsh_safe,
     laplacian,
+    saturate,
     soft_adjacency,
+    softmax,
+    softmin,
+    track_double_integrator,
+    track_single_integrator,
 )
-from mjx_robust.envs.integrators import saturate, track_double_integrator, track_single_integrator
-from mjx_robust.envs.search import soft_closest_approach
-from mjx_robust.envs.smooth import softmax, softmin
-from mjx_robust.errors import ConfigError
+from mjx_robust.systems.search.model import soft_closest_approach
 
 
 # -- Bezier ---------------------------------------------------------------------------

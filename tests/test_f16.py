@@ -18,9 +18,9 @@ import pytest
 
 from mjx_robust import scenarios
 from mjx_robust.errors import ConfigError
-from mjx_robust.f16 import control, policy, sim
-from mjx_robust.f16.control import IDX
-from mjx_robust.scenarios import f16 as f16_scenario
+from mjx_robust.systems.f16 import control, policy, sim
+from mjx_robust.systems.f16 import scenarios as f16_scenario
+from mjx_robust.systems.f16.control import IDX
 
 REFERENCE = Path(__file__).with_name("test_f16_reference.json")
 
@@ -248,9 +248,9 @@ def test_scenario_problem_and_priors():
     corr = np.corrcoef(z.T) - np.eye(5)
     assert np.max(np.abs(corr)) < 4 / np.sqrt(4000)
     # the design prior: every normalised parameter in [-B, B]; the threshold maps to [low, high] ft
-    b = float(sc.params["prior_box"])
-    lo, hi = float(sc.params["threshold_low_ft"]), float(sc.params["threshold_high_ft"])
-    pol = f16_scenario.settings(sc.params)[1]
+    b = float(sc.params.policy.prior_box)
+    lo, hi = float(sc.params.policy.threshold_low_ft), float(sc.params.policy.threshold_high_ft)
+    pol = sc.params.policy
     design = problem.design_prior.sample(jax.random.key(1))
     assert set(design) == {"w1", "b1", "w2", "b2", "w3", "b3", "threshold"}
     assert all(float(jnp.max(jnp.abs(v))) <= b for v in design.values())
@@ -282,7 +282,7 @@ def test_prior_residual_is_small_but_the_box_holds_a_strong_one():
     box contains designs whose residual reaches more than half of full scale (the output layer
     aligned with one state's hidden features)."""
     sc = scenarios.load("f16-gcas")
-    pol = f16_scenario.settings(sc.params)[1]
+    pol = sc.params.policy
     b = pol.prior_box
     xs, modes = _random_states(64, jax.random.key(3))
     designs = jax.vmap(sc.problem.design_prior.sample)(jax.random.split(jax.random.key(4), 128))
@@ -306,7 +306,6 @@ def test_prior_residual_is_small_but_the_box_holds_a_strong_one():
 
 def test_whitened_failures_map_to_the_paper_prior():
     """With whiten_failures, y is standard normal and the initial condition is loc + scale * y."""
-    from mjx_robust.scenarios import f16 as f16_scenario
 
     sc = scenarios.load("f16-gcas", whiten_failures=True)
     z = sc.problem.failure_prior.sample(jax.random.key(2))
@@ -342,14 +341,14 @@ def test_bad_parameters_raise(override, message):
 
 def test_recorder_draws_flights_before_and_after(tmp_path):
     from mjx_robust.recording import entity_paths, recording
-    from mjx_robust.scenarios.base import Artifacts
+    from mjx_robust.scenarios import Artifacts
 
     sc = scenarios.load("f16-gcas", horizon_s=2.0)
     prior = sc.problem.design_prior
     ys = jnp.asarray([[600.0, 1.0, -0.8, 0.0, 0.0], [1500.0, 0.0, -0.2, 0.0, 0.0]], jnp.float32)
     artifacts = Artifacts(
         initial_design=prior.sample(jax.random.key(0)),
-        initial_failures=ys,
+        before_failures=ys,
         design=prior.sample(jax.random.key(1)),
         failures=ys[::-1],
         history={"round": np.arange(1, 3), "test_cost_mean": np.array([5.0, 3.0])},

@@ -1,15 +1,16 @@
 """Formation control: sizes, priors, the closed-form cost of a still formation, gradients, the recording."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import mjx_robust as mr
-from mjx_robust.envs.formation import wind_force
 from mjx_robust.errors import ConfigError
 from mjx_robust.recording import entity_paths
-from mjx_robust.scenarios.formation import make_env
+from mjx_robust.systems.formation.model import wind_force
 
 
 @pytest.mark.parametrize("name,dims", [("formation-5", (30, 1228)), ("formation-10", (100, 1263))])
@@ -20,7 +21,7 @@ def test_sizes_and_paper_run_configuration(name, dims):
     assert (cfg.n_designs, cfg.n_failures, cfg.rounds, cfg.substeps, cfg.quench_rounds) == (5, 5, 50, 5, 5)
     assert cfg.step_size_design == cfg.step_size_failure == 1e-3
     assert cfg.tempering == 5.0 and cfg.grad_clip == 10.0
-    env = make_env(sc.params)
+    env = sc.params
     assert (env.steps, env.dt, env.radius, env.max_wind_force) == (600, 0.05, 0.5, 0.5)
     # the wind network is 2 -> 32 -> 32 -> 2 with biases: 1218 numbers, plus one per link
     assert dims[1] == 1218 + env.n * (env.n - 1) // 2
@@ -28,7 +29,7 @@ def test_sizes_and_paper_run_configuration(name, dims):
 
 def test_link_prior_fails_two_percent_of_links_and_wind_saturates_at_half_a_newton():
     sc = mr.scenarios.load("formation-10")
-    env = make_env(sc.params)
+    env = sc.params
     ys = jax.jit(lambda k: mr.priors.sample_n(sc.problem.failure_prior, k, 2000))(jax.random.key(0))
     links = np.asarray(ys["links"]).ravel()  # 2000 x 45 = 90000 links
     p = np.mean(links < 0)
@@ -54,7 +55,7 @@ def test_a_still_formation_in_calm_air_gives_the_closed_form_cost():
     # neighbours have a = sigmoid(0) = 1/2, others ~sigmoid(-15); lambda_2 of a path of 5 with weight 1/2
     # is (1/2) 2 (1 - cos(pi/5)); J = 10 |COM_0 - goal| + 1/(lambda_2 + 0.01) + log(T')/b (T' equal instants)
     sc = mr.scenarios.load("formation-5", max_wind_force=0.0)
-    env = make_env(sc.params)
+    env = sc.params
     x, y = _still_formation(sc, env)
     rollout = jax.jit(env.rollout)
     r = rollout(x, y)
@@ -102,7 +103,7 @@ def test_cost_gradient_is_finite_when_the_laplacian_spectrum_repeats():
     # all 5 drones start at one point (a box of zero height) and fly the same path with equal links:
     # a complete graph with equal weights at every instant, lambda_2 = ... = lambda_5
     sc = mr.scenarios.load("formation-5", duration=1.0, max_wind_force=0.0)
-    env = make_env({**sc.params, "height": 1.0 + 1e-9})
+    env = dataclasses.replace(sc.params, height=1.0 + 1e-9)
     assert np.ptp(env.start()[:, 1]) < 1e-6
     x = jnp.zeros((5, env.n_free, 2))
     y = sc.problem.failure_prior.sample(jax.random.key(5))
@@ -126,13 +127,13 @@ def test_bad_parameters_raise_config_errors():
 def test_recorder_draws_graph_wind_and_paths_before_and_after(tmp_path):
     # the recorder on its own (the engine's smoke run is covered by the scenario contract test)
     from mjx_robust.recording import recording
-    from mjx_robust.scenarios.base import Artifacts
+    from mjx_robust.scenarios import Artifacts
 
     spec = mr.scenarios.spec("formation-5")
     sc = mr.scenarios.load("formation-5", **spec.smoke)
     xs = mr.priors.sample_n(sc.problem.design_prior, jax.random.key(6), 2)
     ys = mr.priors.sample_n(sc.problem.failure_prior, jax.random.key(7), 3)
-    art = Artifacts(initial_design=xs[0], initial_failures=ys, design=xs[1], failures=ys, history={})
+    art = Artifacts(initial_design=xs[0], before_failures=ys, design=xs[1], failures=ys, history={})
     with recording(tmp_path / "failures.rrd"):
         sc.record(art)
     paths = set(entity_paths(tmp_path / "failures.rrd"))

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from mjx_robust.errors import CaseDataError
-from mjx_robust.grid import DispatchProblem, branch_flows, load_case, solve_power_flow
-from mjx_robust.grid.case import BRANCH, BUS, GEN
-from mjx_robust.grid.dispatch import line_state_prior
-from mjx_robust.grid.reference import operating_case, reference_evaluation, runpf_quiet
-from mjx_robust.scenarios.grid import case_data
+from mjx_robust.systems.grid import DispatchProblem, branch_flows, load_case, solve_power_flow
+from mjx_robust.systems.grid.case import BRANCH, BUS, GEN
+from mjx_robust.systems.grid.dispatch import line_state_prior
+from mjx_robust.systems.grid.reference import operating_case, reference_evaluation, runpf_quiet
+from mjx_robust.systems.grid.scenarios import case_data
 
 TOL_VM, TOL_VA, TOL_SLACK = 1e-6, 1e-6, 1e-5  # float64 (the brief's)
 TOL32_V, TOL32_S = 5e-5, 1e-4  # float32: |V| and angle; injections
@@ -201,7 +201,7 @@ def test_vmap_over_1000_line_state_samples_converges():
     for name, bound in (("case14", 5), ("case57", 6)):
         net = load_case(case_data(name), name)
         ys = jax.vmap(line_state_prior(net.n_line, 0.05).sample)(jax.random.split(jax.random.key(0), 1000))
-        out = jax.jit(jax.vmap(lambda y: solve_power_flow(net, jax.nn.sigmoid(y))))(ys)
+        out = jax.jit(jax.vmap(lambda y, net=net: solve_power_flow(net, jax.nn.sigmoid(y))))(ys)
         it = np.asarray(out.iterations)
         print(f"{name}: 1000 samples, Newton iterations min {it.min()} mean {it.mean():.2f} max {it.max()}")
         assert bool(jnp.all(out.converged))

@@ -9,12 +9,12 @@ import pytest
 from scipy.stats import norm
 
 from mjx_robust.errors import ConfigError
-from mjx_robust.grid import DispatchProblem, load_case
-from mjx_robust.grid.case import GEN
-from mjx_robust.grid.reference import runpf_quiet
 from mjx_robust.recording import entity_paths
 from mjx_robust.scenarios import load
-from mjx_robust.scenarios.grid import case_data, dispatch_problem
+from mjx_robust.systems.grid import DispatchProblem, load_case
+from mjx_robust.systems.grid.case import GEN
+from mjx_robust.systems.grid.reference import runpf_quiet
+from mjx_robust.systems.grid.scenarios import case_data, dispatch_problem
 
 
 @pytest.mark.parametrize(
@@ -104,8 +104,8 @@ def test_recorder_draws_before_and_after_and_validation_matches_pypower(tmp_path
     """The recorder's entities, and the PYPOWER replay of designs and failures (the CLI run itself is
     covered by the shared contract test with the smoke configuration)."""
     from mjx_robust.recording import recording
-    from mjx_robust.scenarios.base import Artifacts
-    from mjx_robust.scenarios.grid import validate
+    from mjx_robust.scenarios import Artifacts
+    from mjx_robust.systems.grid.validate import validate
 
     scenario = load("grid-14")
     d = dispatch_problem(scenario.params)
@@ -113,7 +113,7 @@ def test_recorder_draws_before_and_after_and_validation_matches_pypower(tmp_path
     initial = problem.design_prior.sample(jax.random.key(0))
     design = {k: jnp.asarray(v) for k, v in d.nominal_design().items()}
     failures = jax.vmap(problem.failure_prior.sample)(jax.random.split(jax.random.key(1), 3))
-    artifacts = Artifacts(initial_design=initial, initial_failures=failures[:2], design=design, failures=failures, history={})
+    artifacts = Artifacts(initial_design=initial, before_failures=failures[:2], design=design, failures=failures, history={})
     with recording(tmp_path / "failures.rrd"):
         scenario.record(artifacts)
     paths = set(entity_paths(tmp_path / "failures.rrd"))

@@ -12,7 +12,7 @@ import os
 
 from mjx_robust.xla_cpu import cpu_xla_flags
 
-# XLA:CPU's fusion emitters make MJX ~1000x slower (see mjx_robust.push); this only has an
+# XLA:CPU's fusion emitters make MJX ~1000x slower (see mjx_robust.systems.push); this only has an
 # effect if no JAX computation ran in this process yet.
 os.environ["XLA_FLAGS"] = cpu_xla_flags(os.environ.get("XLA_FLAGS"))
 
@@ -24,11 +24,11 @@ import pytest  # noqa: E402
 from mujoco.mjx._src import collision_driver  # noqa: E402
 
 from mjx_robust.errors import ConfigError  # noqa: E402
-from mjx_robust.push.cpu import CpuSettings, cpu_model, run_cpu_episode  # noqa: E402
-from mjx_robust.push.episode import Outcome, classify, cost_from_outcome  # noqa: E402
-from mjx_robust.push.problem import make_problem, make_push  # noqa: E402
-from mjx_robust.push.scene import ObjectParams  # noqa: E402
-from mjx_robust.push.validate import batched_episode  # noqa: E402
+from mjx_robust.systems.push.cpu import CpuSettings, cpu_model, run_cpu_episode  # noqa: E402
+from mjx_robust.systems.push.episode import Outcome, classify, cost_from_outcome  # noqa: E402
+from mjx_robust.systems.push.scenarios import make_problem, make_push  # noqa: E402
+from mjx_robust.systems.push.scene import ObjectParams  # noqa: E402
+from mjx_robust.systems.push.validate import batched_episode  # noqa: E402
 
 # a 2 s episode: descend 0.3 s, push 0.5 s, coast 1.2 s -> 200 steps
 PARAMS = {"t_descend": 0.3, "t_push": 0.5, "t_coast": 1.2}
@@ -238,15 +238,14 @@ def test_cost_gradient_agrees_with_a_regression_slope_on_a_smooth_push(setup, co
 
 @pytest.fixture(scope="module")
 def scenario_and_artifacts(setup):
-    from mjx_robust.scenarios import load
-    from mjx_robust.scenarios.base import Artifacts
+    from mjx_robust.scenarios import Artifacts, load
 
     scenario = load("push-franka", record_episodes=2, **PARAMS)
     problem = scenario.problem
     over_the_top = _constant_design(problem, setup, 0.215, 10.0)  # the tip passes above every object
     low_and_firm = _constant_design(problem, setup, 0.05, 20.0)
     failures = np.asarray(jax.vmap(problem.failure_prior.sample)(jax.random.split(jax.random.key(3), 4)))
-    artifacts = Artifacts(initial_design=over_the_top, initial_failures=failures, design=low_and_firm, failures=failures, history={})
+    artifacts = Artifacts(initial_design=over_the_top, before_failures=failures, design=low_and_firm, failures=failures, history={})
     return scenario, artifacts
 
 
@@ -286,8 +285,9 @@ def test_recorder_draws_the_arm_and_the_object_before_and_after(scenario_and_art
 
 def test_bad_parameters_raise_config_errors():
     for bad, match in (
-        ({"timestep": 0.05}, "timestep"),
-        ({"radius_low": 0.3}, "radius"),
+        ({"scene.timestep": 0.05}, "timestep"),
+        ({"timestep": 0.005}, "ambiguous"),  # scene.timestep or cpu.timestep
+        ({"radius": "0.3,0.2"}, "radius"),
         ({"nonsense": 1}, "unknown"),
         ({"clear_distance": 0.0}, "clear_distance"),
         ({"z_min": 0.3}, "z_min"),
@@ -298,7 +298,7 @@ def test_bad_parameters_raise_config_errors():
 
 
 def test_object_prior_samples_stay_in_the_paper_ranges():
-    from mjx_robust.push.policy import ObjectPrior
+    from mjx_robust.systems.push.policy import ObjectPrior
 
     prior = ObjectPrior()
     ys = np.asarray(jax.vmap(prior.sample)(jax.random.split(jax.random.key(1), 4000)))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mjx_robust as mr
-from mjx_robust import results as io
+from mjx_robust import runfolder as io
 from mjx_robust.recording import entity_paths
 from mjx_robust.runner import run_scenario
 
@@ -21,9 +21,19 @@ NAMES = [s.name for s in SPECS]
 
 
 def test_registry_is_not_empty_and_names_are_unique():
-    assert mr.scenarios.broken_modules() == {}
     assert "toy-gaussian" in NAMES
     assert len(NAMES) == len(set(NAMES))
+    assert NAMES == sorted(mr.scenarios.BUILTIN)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_listing_matches_the_built_scenario(name):
+    """What `mjx-robust list` shows without importing anything is what the scenario builds."""
+    entry = mr.scenarios.BUILTIN[name]
+    spec = mr.scenarios.spec(name)
+    assert spec.description == entry.description and spec.failure == entry.failure
+    assert spec.dims is not None and tuple(spec.dims(spec.params)) == entry.dims
+    assert mr.scenarios.load(name).problem.dims() == entry.dims
 
 
 @pytest.mark.parametrize("name", NAMES)

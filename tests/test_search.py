@@ -9,7 +9,6 @@ import mjx_robust as mr
 from mjx_robust import cli
 from mjx_robust.errors import ConfigError
 from mjx_robust.recording import entity_paths
-from mjx_robust.scenarios.search import make_env
 
 
 @pytest.mark.parametrize("name,dims", [("search-6v10", (60, 100)), ("search-12v20", (120, 200)), ("search-3v5", (30, 50))])
@@ -21,14 +20,14 @@ def test_sizes_and_paper_run_configuration(name, dims):
     assert cfg.step_size_design == cfg.step_size_failure == 1e-2
     assert cfg.tempering == 5.0 and cfg.grad_clip == 10.0
     assert sc.problem.failure_level == 0.0
-    env = make_env(sc.params)
+    env = sc.params
     assert (env.width, env.height, env.steps, env.max_speed) == (3.2, 2.0, 1000, 0.2)
     assert env.sensing_range == (0.25 if name == "search-3v5" else 0.5)
 
 
 def test_speed_cap_holds_on_every_step_of_a_full_game():
     sc = mr.scenarios.load("search-6v10")
-    env = make_env(sc.params)
+    env = sc.params
     x = sc.problem.design_prior.sample(jax.random.key(0))
     y = sc.problem.failure_prior.sample(jax.random.key(1))
     r = jax.jit(env.rollout)(x, y)
@@ -42,7 +41,7 @@ def test_speed_cap_holds_on_every_step_of_a_full_game():
 
 def test_cost_is_the_sum_of_smooth_closest_approaches_minus_the_range():
     sc = mr.scenarios.load("search-6v10")
-    env = make_env(sc.params)
+    env = sc.params
     x = sc.problem.design_prior.sample(jax.random.key(2))
     y = sc.problem.failure_prior.sample(jax.random.key(3))
     r = jax.jit(env.rollout)(x, y)
@@ -59,7 +58,7 @@ def test_robots_that_stay_at_their_starts_give_the_closed_form_cost():
     # every control point at the robot's start: nobody moves, so each distance is constant over
     # the T steps and J = sum_i [-(1/b) log(T sum_j exp(-b d_ij)) - r]
     sc = mr.scenarios.load("search-3v5", duration=10.0)
-    env = make_env(sc.params)
+    env = sc.params
     s0, h0 = env.seeker_start(), env.hider_start()
     x = jnp.repeat(jnp.asarray(s0)[:, None], env.n_control, axis=1)
     y = jnp.repeat(jnp.asarray(h0)[:, None], env.n_control, axis=1)

@@ -1,0 +1,511 @@
+"""Experiments over run folders: method x seed matrices, their tables, curves and histograms.
+
+A matrix puts each (method, seed) run of a scenario in ``RUNS/SCENARIO[-TAG]/METHOD-sSEED``;
+:func:`run_matrix` runs what is missing (resuming interrupted runs), stress-tests what
+has no stress test of the asked size, and :func:`collect` reads any set of run folders
+back into :class:`RunRecord` rows, from which :func:`markdown_report` and the plots are
+made. Nothing here re-encodes the folder format: it reads through
+:class:`~mjx_robust.runfolder.RunFolder`.
+
+``jobs > 1`` runs several runs at once as ``mjx-robust run`` processes, each pinned to
+one XLA:CPU thread (a host with many cores, or a GPU host's CPUs); ``deadline_s``
+interrupts them at a round boundary (their checkpoints resume on the next call).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjx_robust import runfolder as io
+from mjx_robust.config import METHODS
+from mjx_robust.errors import ConfigError, RunDirError
+from mjx_robust.runfolder import RunFolder
+
+__all__ = [
+    "RunRecord",
+    "matrix_folder",
+    "run_matrix",
+    "collect",
+    "aggregate",
+    "markdown_table",
+    "markdown_report",
+    "plot_curves",
+    "plot_histograms",
+    "reproduce",
+]
+
+Log = Callable[[str], None]
+
+
+def matrix_folder(runs: str | os.PathLike, scenario: str, method: str, seed: int, tag: str = "") -> Path:
+    """``RUNS/SCENARIO[-TAG]/METHOD-sSEED``."""
+    return Path(runs) / (scenario + (f"-{tag}" if tag else "")) / f"{method}-s{seed}"
+
+
+def _parse_list(text: str | Sequence, kind, what: str) -> list:
+    items = [s.strip() for s in text.split(",")] if isinstance(text, str) else list(text)
+    items = [i for i in items if i != ""]
+    if not items:
+        raise ConfigError(f"{what}: give at least one")
+    try:
+        return [kind(i) for i in items]
+    except ValueError:
+        raise ConfigError(f"{what}: could not read {text!r}") from None
+
+
+def _stress_done(folder: RunFolder, samples: int) -> bool:
+    if not folder.stress.exists():
+        return False
+    try:
+        return io.read_json(folder.stress).get("samples") == samples
+    except RunDirError:
+        return False
+
+
+def _run_command(scenario, method, seed, folder, overrides, imports) -> list[str]:
+    cmd = [sys.executable, "-m", "mjx_robust.cli", "run", scenario, "--method", method, "--seed", str(seed), "--out", str(folder)]
+    cmd += ["--resume", "--no-record", "--quiet"]
+    for k, v in overrides.items():
+        cmd += ["--set", f"{k}={v}"]
+    for m in imports:
+        cmd += ["--import", m]
+    return cmd
+
+
+def run_matrix(
+    scenario: str,
+    methods: Sequence[str] | str = METHODS,
+    seeds: Sequence[int] | str = (0, 1, 2, 3),
+    *,
+    runs: str | os.PathLike = "runs",
+    tag: str = "",
+    overrides: Mapping[str, Any] | None = None,
+    stress_samples: int = 100_000,
+    record: bool = False,
+    jobs: int = 1,
+    deadline_s: float | None = None,
+    imports: Sequence[str] = (),
+    log: Log = print,
+) -> list[Path]:
+    """Run (or resume) every (method, seed) of ``scenario``, then stress-test each; returns the folders.
+
+    Finished runs are skipped and stress tests of the asked size are kept, so calling it
+    again after an interruption only does what is missing.
+    """
+    from mjx_robust import scenarios
+    from mjx_robust.runner import run_scenario, stress_test_run
+
+    methods = _parse_list(methods, str, "--methods")
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ConfigError(f"unknown methods {bad}; known: {', '.join(METHODS)}")
+    seeds = _parse_list(seeds, int, "--seeds")
+    if jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1; got {jobs}")
+    if stress_samples < 0:
+        raise ConfigError(f"--stress-samples must be >= 0; got {stress_samples}")
+    overrides = dict(overrides or {})
+    scenarios.import_plugins(list(imports))
+    scenarios.load(scenario, **overrides)  # fail now, not in every run, on a bad name or override
+    folders = [matrix_folder(runs, scenario, m, s, tag) for m in methods for s in seeds]
+    todo = [(m, s, f) for (m, s), f in zip([(m, s) for m in methods for s in seeds], folders) if not RunFolder(f).is_finished()]
+    t_end = None if deadline_s is None else time.monotonic() + deadline_s
+
+    if jobs == 1:
+        for method, seed, folder in todo:
+            if t_end is not None and time.monotonic() > t_end:
+                log(f"deadline reached: {len(todo)} runs not started")
+                break
+            log(f"run {scenario} {method} seed {seed} -> {folder}")
+            t0 = time.perf_counter()
+            run_scenario(scenario, folder, method=method, seed=seed, overrides=overrides, resume=True, record=record, imports=imports)
+            log(f"  done in {time.perf_counter() - t0:.1f} s")
+    else:
+        _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log)
+
+    if stress_samples:
+        for folder in folders:
+            rf = RunFolder(folder)
+            if rf.is_finished() and not _stress_done(rf, stress_samples):
+                if t_end is not None and time.monotonic() > t_end:
+                    log("deadline reached before every stress test")
+                    break
+                log(f"stress test {folder} ({stress_samples} samples)")
+                stress_test_run(folder, samples=stress_samples)
+    return folders
+
+
+def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
+    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()}
+    env.setdefault("OMP_NUM_THREADS", "1")
+    pending = list(todo)
+    running: list[tuple[subprocess.Popen, Path]] = []
+    failed = []
+    try:
+        while pending or running:
+            while pending and len(running) < jobs and (t_end is None or time.monotonic() < t_end):
+                method, seed, folder = pending.pop(0)
+                folder.parent.mkdir(parents=True, exist_ok=True)
+                logf = open(folder.parent / f"{folder.name}.log", "ab")  # noqa: SIM115 - closed when the process ends
+                proc = subprocess.Popen(
+                    _run_command(scenario, method, seed, folder, overrides, imports),
+                    stdout=logf,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    start_new_session=True,
+                )
+                logf.close()
+                running.append((proc, folder))
+                log(f"started {scenario} {method} seed {seed} (pid {proc.pid}) -> {folder}")
+            if t_end is not None and time.monotonic() >= t_end and running:
+                log(f"deadline reached: interrupting {len(running)} runs (they resume from their checkpoints)")
+                for proc, _ in running:
+                    os.killpg(proc.pid, signal.SIGINT)
+                for proc, _ in running:
+                    try:
+                        proc.wait(timeout=30)
+                    except subprocess.TimeoutExpired:
+                        os.killpg(proc.pid, signal.SIGKILL)
+                return
+            time.sleep(0.5)
+            for proc, folder in list(running):
+                if proc.poll() is not None:
+                    running.remove((proc, folder))
+                    if proc.returncode != 0:
+                        failed.append(folder)
+                    log(f"finished {folder} (exit {proc.returncode})")
+            if t_end is not None and time.monotonic() >= t_end and not running:
+                break
+    except KeyboardInterrupt:
+        for proc, _ in running:
+            os.killpg(proc.pid, signal.SIGINT)
+        raise
+    if failed:
+        raise RunDirError(f"{len(failed)} runs failed; see their logs: {', '.join(str(f.parent / (f.name + '.log')) for f in failed)}")
+
+
+# -- reading runs back ---------------------------------------------------------------------------
+@dataclasses.dataclass
+class RunRecord:
+    """One finished run as the tables see it."""
+
+    folder: Path
+    scenario: str
+    method: str
+    seed: int
+    summary: dict[str, Any]
+    history: dict[str, np.ndarray]
+    stress: dict[str, Any] | None
+    validation: dict[str, Any] | None
+    estimate: dict[str, Any] | None
+
+    @property
+    def device(self) -> str:
+        d = self.summary.get("device", {})
+        return f"{d.get('kind', '?')} ({d.get('host', '?')})"
+
+    def row(self) -> dict[str, Any]:
+        s = self.summary
+        r: dict[str, Any] = {
+            "method": self.method,
+            "seed": self.seed,
+            "device": self.device,
+            "wall_time_s": s.get("wall_time_s"),
+            "test_cost_mean": s["final"].get("test_cost_mean"),
+            "test_cost_max": s["final"].get("test_cost_max"),
+            "predicted_worst": s["predicted_failure_costs"].get("max"),
+        }
+        if self.stress:
+            obs = self.stress["observed"]
+            r.update(
+                {
+                    "observed_mean": obs.get("mean"),
+                    "observed_q50": obs.get("q50"),
+                    "observed_q99": obs.get("q99"),
+                    "observed_worst": obs.get("max"),
+                    "p_worse_than_predicted": self.stress.get("p_worse_than_predicted"),
+                    "failure_rate": self.stress.get("failure_rate"),
+                    "failure_rate_ci95": self.stress.get("failure_rate_ci95"),
+                    "stress_samples": self.stress.get("samples"),
+                    "stress_device": (self.stress.get("device") or {}).get("kind"),
+                }
+            )
+        return r
+
+
+def _finished_folders(paths: Iterable[str | os.PathLike]) -> list[Path]:
+    out = []
+    for p in paths:
+        p = Path(p)
+        if not p.exists():
+            raise RunDirError(f"{p} does not exist")
+        if (p / "summary.json").exists():
+            out.append(p)
+        else:
+            out.extend(sorted(f.parent for f in p.rglob("summary.json")))
+    return out
+
+
+def collect(paths: Iterable[str | os.PathLike]) -> list[RunRecord]:
+    """Every finished run in ``paths`` (run folders, or folders searched recursively), sorted."""
+    records = []
+    for folder in _finished_folders(paths):
+        rf = RunFolder(folder)
+        summary = rf.read_summary()
+        extras = {}
+        for name, path in (("stress", rf.stress), ("validation", rf.validation), ("estimate", rf.estimate)):
+            extras[name] = io.read_json(path) if path.exists() else None
+        records.append(
+            RunRecord(
+                folder=folder,
+                scenario=summary["scenario"],
+                method=summary["method"],
+                seed=int(summary["seed"]),
+                summary=summary,
+                history=rf.read_history(),
+                **extras,
+            )
+        )
+    order = {m: i for i, m in enumerate(METHODS)}
+    records.sort(key=lambda r: (r.scenario, str(r.folder.parent), order.get(r.method, 99), r.seed))
+    if not records:
+        raise RunDirError(f"no finished runs (summary.json) under {', '.join(str(p) for p in paths)}")
+    return records
+
+
+def aggregate(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per method: mean, min and max over seeds of every numeric column."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for method in dict.fromkeys(r["method"] for r in rows):
+        sel = [r for r in rows if r["method"] == method]
+        agg = {}
+        for key in sel[0]:
+            vals = [r.get(key) for r in sel]
+            if key != "seed" and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+                arr = np.asarray(vals, dtype=float)
+                agg[key] = {"mean": float(arr.mean()), "min": float(arr.min()), "max": float(arr.max()), "n": len(vals)}
+        out[method] = agg
+    return out
+
+
+COLUMNS = [
+    ("method", "method", "{}"),
+    ("seed", "seed", "{}"),
+    ("test_cost_mean", "test mean", "{:.4g}"),
+    ("predicted_worst", "pred. worst", "{:.4g}"),
+    ("observed_q99", "obs. q99", "{:.4g}"),
+    ("observed_worst", "obs. worst", "{:.4g}"),
+    ("p_worse_than_predicted", "P(obs>pred)", "{:.4g}"),
+    ("failure_rate", "fail rate", "{:.4g}"),
+    ("wall_time_s", "wall s", "{:.1f}"),
+    ("device", "device", "{}"),
+]
+
+
+def _fmt(value, spec: str) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    try:
+        return spec.format(value)
+    except (ValueError, TypeError):
+        return str(value)
+
+
+def markdown_table(records: Sequence[RunRecord], title: str | None = None) -> str:
+    """Per-run rows and per-method aggregates of one scenario (or one matrix) as markdown."""
+    rows = [r.row() for r in records]
+    lines = [f"### {title}", ""] if title else []
+    lines.append("| " + " | ".join(c[1] for c in COLUMNS) + " |")
+    lines.append("|" + "---|" * len(COLUMNS))
+    for r in rows:
+        cells = [_fmt(r.get(k), spec) for k, _, spec in COLUMNS]
+        if r.get("failure_rate_ci95"):
+            lo, hi = r["failure_rate_ci95"]
+            cells[COLUMNS.index(("failure_rate", "fail rate", "{:.4g}"))] += f" [{lo:.2g}, {hi:.2g}]"
+        lines.append("| " + " | ".join(cells) + " |")
+    keys = [c for c in COLUMNS if c[0] not in ("method", "seed", "device")]
+    lines += ["", "Per method, mean over seeds [min, max]:", ""]
+    lines.append("| method | runs | " + " | ".join(c[1] for c in keys) + " |")
+    lines.append("|---|---|" + "---|" * len(keys))
+    for method, agg in aggregate(rows).items():
+        n = sum(1 for r in rows if r["method"] == method)
+        cells = []
+        for key, _, spec in keys:
+            a = agg.get(key)
+            cells.append("-" if a is None else f"{_fmt(a['mean'], spec)} [{_fmt(a['min'], spec)}, {_fmt(a['max'], spec)}]")
+        lines.append(f"| {method} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _groups(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
+    """Records by matrix (the folder holding the method-seed folders), in order."""
+    out: dict[str, list[RunRecord]] = {}
+    for r in records:
+        out.setdefault(r.folder.parent.name, []).append(r)
+    return out
+
+
+def markdown_report(records: Sequence[RunRecord], *, title: str = "Results", figures: Mapping[str, str] | None = None) -> str:
+    """A report: one section per matrix with its table, its figures and the runs it used."""
+    lines = [f"# {title}", "", "Generated by `mjx-robust report` from the run folders listed under each table.", ""]
+    for name, group in _groups(records).items():
+        scen = group[0].scenario
+        lines += [f"## {name} ({scen})", ""]
+        cfg = group[0].summary.get("config", {})
+        budget = ", ".join(f"{k} {cfg.get(k)}" for k in ("rounds", "substeps", "n_designs", "n_failures") if k in cfg)
+        lines += [f"Failure: {group[0].summary.get('failure', 'J >= failure level')}. Budget: {budget}.", ""]
+        lines.append(markdown_table(group))
+        for label, path in (figures or {}).items():
+            if label.startswith(name + ":"):
+                lines += [f"![{label}]({path})", ""]
+        lines += ["Runs:", ""] + [f"- `{r.folder}`" for r in group] + [""]
+    return "\n".join(lines)
+
+
+# -- figures ------------------------------------------------------------------------------------
+COLOURS = {"mala": "tab:orange", "rmh": "tab:blue", "gd": "tab:green", "dr": "tab:gray"}
+
+
+def _curves(records: Sequence[RunRecord], metric: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    by_method: dict[str, list[np.ndarray]] = {}
+    for r in records:
+        if metric in r.history:
+            by_method.setdefault(r.method, []).append(np.asarray(r.history[metric], dtype=float))
+    out = {}
+    for method, curves in by_method.items():
+        n = min(len(c) for c in curves)
+        out[method] = (np.arange(1, n + 1), np.stack([c[:n] for c in curves]))
+    return out
+
+
+def plot_curves(
+    records: Sequence[RunRecord], out: str | os.PathLike, metric: str = "test_cost_mean", log_scale: bool | None = None
+) -> Path:
+    """Training curves, one panel per matrix: mean over seeds with the min/max band, per method (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _groups(records)
+    fig, axes = plt.subplots(1, len(groups), figsize=(5.0 * len(groups), 3.6), squeeze=False)
+    for ax, (name, group) in zip(axes[0], groups.items()):
+        for method, (rounds, values) in _curves(group, metric).items():
+            mean = np.nanmean(values, axis=0)
+            colour = COLOURS.get(method)
+            ax.plot(rounds, mean, color=colour, label=f"{method} ({values.shape[0]} seeds)")
+            ax.fill_between(rounds, np.nanmin(values, axis=0), np.nanmax(values, axis=0), color=colour, alpha=0.2, linewidth=0)
+        ax.set_title(name)
+        ax.set_xlabel("round")
+        ax.set_ylabel(metric.replace("_", " "))
+        positive = all(np.all(v[1] > 0) for v in _curves(group, metric).values())
+        if log_scale or (log_scale is None and positive):
+            ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Path:
+    """Stress-test cost histograms of the initial and the repaired design, per run of each matrix (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = {k: [r for r in g if r.stress and "histogram" in r.stress] for k, g in _groups(records).items()}
+    groups = {k: g for k, g in groups.items() if g}
+    if not groups:
+        raise RunDirError("no stress test with a histogram among these runs (run `mjx-robust stress-test` first)")
+    fig, axes = plt.subplots(1, len(groups), figsize=(5.0 * len(groups), 3.6), squeeze=False)
+    for ax, (name, group) in zip(axes[0], groups.items()):
+        shown_before = False
+        for r in group:
+            h = r.stress["histogram"]
+            edges = np.asarray(h["edges"], dtype=float)
+            centres = 0.5 * (edges[1:] + edges[:-1])
+            if "before" in h and not shown_before:  # the initial design is the same for every method of a seed
+                ax.step(centres, np.asarray(h["before"]) / max(1, sum(h["before"])), where="mid", color="black", label="initial design")
+                shown_before = True
+            ax.step(
+                centres,
+                np.asarray(h["after"]) / max(1, sum(h["after"])),
+                where="mid",
+                color=COLOURS.get(r.method),
+                alpha=0.7,
+                label=f"{r.method} s{r.seed}",
+            )
+        level = group[0].stress.get("failure_level")
+        if level is not None:
+            ax.axvline(level, color="red", linestyle=":", label="failure level")
+        ax.set_yscale("log")
+        ax.set_title(name)
+        ax.set_xlabel("cost J on prior samples")
+        ax.set_ylabel("fraction")
+        ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def reproduce(
+    scenario_names: Sequence[str],
+    *,
+    methods: Sequence[str] | str = METHODS,
+    seeds: Sequence[int] | str = (0, 1, 2, 3),
+    runs: str | os.PathLike = "runs",
+    out: str | os.PathLike = "runs/report",
+    overrides: Mapping[str, Any] | None = None,
+    quick: bool = False,
+    stress_samples: int | None = None,
+    jobs: int = 1,
+    title: str = "Results",
+    log: Log = print,
+) -> Path:
+    """A paper experiment end to end: the matrix of each scenario, its stress tests, the curves,
+    the histograms and a markdown report in ``out``; returns the report's path.
+
+    ``quick`` runs each scenario at its tiny smoke size (a minute on a laptop) in
+    ``RUNS/SCENARIO-quick``, to see the whole pipeline work before a full run.
+    """
+    from mjx_robust import scenarios
+
+    out = Path(out)
+    folders = []
+    for name in scenario_names:
+        spec = scenarios.spec(name)
+        extra = {k: v for k, v in spec.smoke.items() if k != "method"} if quick else {}
+        extra.update(overrides or {})
+        n = stress_samples if stress_samples is not None else (int(extra.get("stress_samples", 1000)) if quick else None)
+        n = n if n is not None else scenarios.load(name, **extra).config.stress_samples
+        folders += run_matrix(
+            name, methods, seeds, runs=runs, tag="quick" if quick else "", overrides=extra, stress_samples=n, jobs=jobs, log=log
+        )
+    records = collect([f for f in folders if (f / "summary.json").exists()])
+    figures = {}
+    for group, recs in _groups(records).items():
+        figures[f"{group}:curves"] = str(plot_curves(recs, out / f"{group}_curves.png").relative_to(out))
+        if any(r.stress and "histogram" in r.stress for r in recs):
+            figures[f"{group}:histograms"] = str(plot_histograms(recs, out / f"{group}_histograms.png").relative_to(out))
+    report = out / "REPORT.md"
+    io.atomic_write_bytes(report, markdown_report(records, title=title, figures=figures).encode())
+    log(f"wrote {report}")
+    return report

@@ -1,0 +1,109 @@
+"""Multi-robot search-evasion: ``search-6v10``, ``search-12v20`` and the hardware-size ``search-3v5``.
+
+Seekers' Bezier control points are the design, hiders' the exogenous parameters;
+the game and its cost are :class:`mjx_robust.systems.search.model.SearchEnv` (the paper's
+appendix, "Search-Evasion Problem Definition"). Both priors are uniform over the
+arena, smoothed with log-sigmoid walls (:class:`~mjx_robust.priors.SmoothUniform`,
+wall width 2 % of the arena's side).
+
+Choices (paper first; the authors' reference code, MIT-REALM/architect_corl_23, for what the
+paper leaves open):
+
+* Arena 3.2 m x 2.0 m (the paper's Robotarium arena) for every size; the authors'
+  launch line for 6v10 used 6.4 x 4.0 and their script's default for 12v20 is
+  12.8 x 4.0: pass ``width``/``height`` to reproduce those.
+* 100 s at dt = 0.1 s (the paper; the authors' script ran 50 s); speed cap 0.2 m/s
+  for every robot; proportional tracking gain 1 /s; smooth-min sharpness b = 100.
+* Sensing range: the paper gives 0.5 m "for 2 seekers" and 0.25 m "for 3 seekers";
+  the authors' script uses 0.5 m for every size, so 6v10 and 12v20 use 0.5 m and the
+  hardware-size 3v5 uses 0.25 m.
+* Run configuration: the paper's Table "Hyperparameters" (n_x = n_y = 10, tau = 1e-2,
+  K = 100, M = 10, n_q = 25) with tempering ``lambda_k = 1 - exp(-5 t_k)`` **on**
+  (``tempering = 5``): the table lists it, and although the authors' script has it
+  off unless asked, we follow the paper; ``--set tempering=0`` turns it off.
+  Gradient clipping at a global norm of 10, as in the authors' launch lines.
+
+Failure level: ``J >= 0``. ``J`` is the sum over hiders of (smooth closest approach to
+any seeker - r), so ``J >= 0`` means the hiders' closest approaches exceed the
+sensing range *on average*: as a team they evade (with one hider, exactly "the hider
+is never seen"). ``J = -n_hide r`` would be every hider touched by a seeker.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.systems.search.model import SearchEnv
+
+__all__ = ["SCENARIOS", "make_problem", "RUN", "SMOKE"]
+
+RUN = {
+    "n_designs": 10,
+    "n_failures": 10,
+    "step_size_design": 1e-2,
+    "step_size_failure": 1e-2,
+    "rounds": 100,
+    "substeps": 10,
+    "quench_rounds": 25,
+    "tempering": 5.0,
+    "grad_clip": 10.0,
+}
+
+SMOKE = {
+    "duration": 2.0,  # 20 steps
+    "rounds": 3,
+    "substeps": 2,
+    "quench_rounds": 0,
+    "n_designs": 3,
+    "n_failures": 3,
+    "test_samples": 8,
+    "stress_samples": 64,
+    "stress_batch": 64,
+}
+
+
+def make_problem(env: SearchEnv):
+    """The :class:`~mjx_robust.Problem` of a search game: uniform priors over the arena."""
+    from mjx_robust import priors
+    from mjx_robust.problem import Problem
+
+    lo, hi = env.bounds()
+    sharp = float(env.prior_sharpness)
+    return Problem(
+        cost=env.cost,
+        design_prior=priors.SmoothUniform(lo, hi, shape=(env.n_seek, env.n_control, 2), sharpness=sharp),
+        failure_prior=priors.SmoothUniform(lo, hi, shape=(env.n_hide, env.n_control, 2), sharpness=sharp),
+        failure_level=float(env.failure_level),
+        name=f"search-{env.n_seek}v{env.n_hide}",
+    )
+
+
+def _record(scenario, artifacts) -> None:
+    from mjx_robust.systems.search.record import record
+
+    record(scenario, artifacts)
+
+
+def _dims(env: SearchEnv) -> tuple[int, int]:
+    return env.n_seek * env.n_control * 2, env.n_hide * env.n_control * 2
+
+
+def _spec(name: str, **params) -> ScenarioSpec:
+    return ScenarioSpec(
+        name=name,
+        **listed(name),
+        params=dataclasses.replace(SearchEnv(), **params),
+        make_problem=make_problem,
+        dims=_dims,
+        run=dict(RUN),
+        record=_record,
+        smoke=dict(SMOKE),
+    )
+
+
+SCENARIOS = [
+    _spec("search-6v10"),
+    _spec("search-12v20", n_seek=12, n_hide=20),
+    _spec("search-3v5", n_seek=3, n_hide=5, sensing_range=0.25),
+]
