@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Why P(observed worse than predicted) is what it is: a decomposition per run.
 
-    python benchmarks/grid_analysis.py grid-14 [--runs runs] [--methods mala,rmh,gd,dr]
-        [--tag NAME] [--out benchmarks/grid-14_analysis.json] [--quench-demo]
+    python benchmarks/grid/grid_analysis.py grid-14 [--runs runs] [--methods mala,rmh,gd,dr]
+        [--tag NAME] [--out benchmarks/grid/grid-14_analysis.json] [--quench-demo]
 
 For each finished, stress-tested run folder it recomputes the stress-test costs
 (same key as ``mjx-robust stress-test``, so ``p_worse`` must reproduce
@@ -38,10 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from mjx_robust import xla_cpu  # noqa: E402
+from mjx_robust import xla_cpu
 
 xla_cpu.apply()
 
@@ -52,10 +49,11 @@ def analyse(folder: Path):
     import jax
     import jax.numpy as jnp
 
-    from mjx_robust import results as io
-    from mjx_robust.runner import STRESS_KEY_SALT, load_run
-    from mjx_robust.scenarios.grid import dispatch_problem
+    from mjx_robust import runfolder as io
+    from mjx_robust.runfolder import load_run
+    from mjx_robust.runner import STRESS_KEY_SALT
     from mjx_robust.stress import stress_costs
+    from mjx_robust.systems.grid.scenarios import dispatch_problem
 
     summary, scenario, pops = load_run(folder)
     stress = io.read_json(folder / "stress_test.json")
@@ -78,7 +76,6 @@ def analyse(folder: Path):
         viol[start : start + idx.shape[0]] = np.asarray(ev(ys)["violation"])
 
     pred = jax.vmap(lambda y: d.evaluate(design, y))(failures)
-    pred_cost = np.asarray(pred["cost"], np.float64)
     pred_viol = np.asarray(pred["violation"], np.float64)
     # the stress test's own threshold (the predicted costs here differ from it by float32 rounding, ~1e-7)
     pred_worst = float(stress["predicted"]["max"]) if stress["predicted"]["max"] is not None else float("inf")
@@ -115,11 +112,11 @@ def quench_demo(folder: Path, n_prior: int = 1000, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
     from mjx_robust import samplers
     from mjx_robust.engine import Engine
     from mjx_robust.priors import sample_n
-    from mjx_robust.runner import load_run
+    from mjx_robust.runfolder import load_run
 
     summary, scenario, pops = load_run(folder)
     problem, cfg = scenario.problem, scenario.config
@@ -173,14 +170,14 @@ def quench_demo(folder: Path, n_prior: int = 1000, seed: int = 0):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenario")
-    ap.add_argument("--runs", default=str(ROOT / "runs"))
+    ap.add_argument("--runs", default="runs", help="the run folders' root (default: runs/ in the current directory)")
     ap.add_argument("--methods", default="mala,rmh,gd,dr")
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=None)
     ap.add_argument("--quench-demo", action="store_true")
     args = ap.parse_args(argv)
 
-    from mjx_robust import results as io
+    from mjx_robust import runfolder as io
 
     name = args.scenario + (f"-{args.tag}" if args.tag else "")
     rows, demos = [], []

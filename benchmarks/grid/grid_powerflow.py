@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Our AC power flow against PYPOWER's runpf, and its cost under vmap.
 
-    python benchmarks/grid_powerflow.py [--x64] [--samples 1000] [--out benchmarks/grid_powerflow_f32.json]
+    python benchmarks/grid/grid_powerflow.py [--x64] [--samples 1000] [--out benchmarks/grid/grid_powerflow_f32.json]
 
 For case14 and case57: the nominal operating point, every single-line outage that
 keeps the network connected, and up to 60 random connected double outages; the
@@ -17,14 +17,9 @@ import argparse
 import itertools
 import json
 import platform
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def connected(net, off):
@@ -58,11 +53,11 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", bool(args.x64))
     import jax.numpy as jnp
 
-    from mjx_robust.grid import load_case, solve_power_flow
-    from mjx_robust.grid.case import BUS, GEN
-    from mjx_robust.grid.dispatch import line_state_prior
-    from mjx_robust.grid.reference import operating_case, runpf_quiet
-    from mjx_robust.scenarios.grid import case_data
+    from mjx_robust.systems.grid import load_case, solve_power_flow
+    from mjx_robust.systems.grid.case import BUS, GEN
+    from mjx_robust.systems.grid.dispatch import line_state_prior
+    from mjx_robust.systems.grid.reference import operating_case, runpf_quiet
+    from mjx_robust.systems.grid.scenarios import case_data
 
     report = {
         "dtype": "float64" if args.x64 else "float32",
@@ -79,7 +74,7 @@ def main(argv=None):
         states = np.ones((len(outages), net.n_line))
         for i, off in enumerate(outages):
             states[i, list(off)] = 0.0
-        solve = jax.jit(jax.vmap(lambda s: solve_power_flow(net, s)))
+        solve = jax.jit(jax.vmap(lambda s, net=net: solve_power_flow(net, s)))
         ours = jax.device_get(solve(jnp.asarray(states)))
         err = {"vm": 0.0, "va": 0.0, "slack_p": 0.0, "slack_q": 0.0, "gen_q": 0.0}
         both_failed, disagree = [], []
@@ -109,7 +104,7 @@ def main(argv=None):
         # vmap over prior line states
         prior = line_state_prior(net.n_line, 0.05)
         ys = jax.vmap(prior.sample)(jax.random.split(jax.random.key(0), args.samples))
-        batch = jax.jit(jax.vmap(lambda y: solve_power_flow(net, jax.nn.sigmoid(y))))
+        batch = jax.jit(jax.vmap(lambda y, net=net: solve_power_flow(net, jax.nn.sigmoid(y))))
         t0 = time.perf_counter()
         out = jax.block_until_ready(batch(ys))
         compile_and_run = time.perf_counter() - t0
@@ -130,7 +125,7 @@ def main(argv=None):
         report["cases"][name] = entry
         print(name, json.dumps(entry, indent=1))
     if args.out:
-        from mjx_robust.results import write_json
+        from mjx_robust.runfolder import write_json
 
         write_json(args.out, report)
 
