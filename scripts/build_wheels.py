@@ -216,7 +216,7 @@ def check_record(path: Path) -> None:
 
 CHECK = r"""
 import importlib, json, os, sys
-target, modules = sys.argv[1], json.loads(sys.argv[2])
+target, modules, scene_module = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]
 for m in modules:
     mod = importlib.import_module(m)
     where = os.path.realpath(getattr(mod, "__file__", None) or list(mod.__path__)[0])
@@ -225,14 +225,10 @@ from dm_control import mjcf
 root = mjcf.RootElement(model="check")
 root.worldbody.add("geom", type="sphere", size=[0.1])
 assert "sphere" in root.to_xml_string()
-try:
-    from mjx_robust.systems.push import scene as push_scene
-except ImportError:  # before the layout move of issue 12
-    from mjx_robust.push import scene as push_scene
-s = push_scene.scene()
+s = importlib.import_module(scene_module).scene()
 import qpsolvers
 assert "daqp" in qpsolvers.available_solvers, qpsolvers.available_solvers
-print(f"check: {len(modules)} modules from the bundle; from dm_control import mjcf; push scene nq={s.mj_model.nq}, nu={s.mj_model.nu}, MJX model built")
+print(f"check: {len(modules)} modules from the bundle; from dm_control import mjcf; push scene ({sys.modules[scene_module].__file__}) nq={s.mj_model.nq}, nu={s.mj_model.nu}, MJX model built")
 """
 
 # import names of the bundled distributions (top_level.txt is not always there or right)
@@ -369,7 +365,10 @@ def main(argv: list[str] | None = None) -> int:
             modules = [IMPORT_NAMES.get(n, n.replace("-", "_")) for n in sorted(bundle)]
             env_check = dict(os.environ, PYTHONPATH=os.pathsep.join([target, str(REPO)]))
             env_check.setdefault("JAX_PLATFORMS", "cpu")
-            subprocess.run([sys.executable, "-c", CHECK, target, json.dumps(modules)], check=True, env=env_check, cwd=tempfile.gettempdir())
+            # the push scene's module in this checkout (issue 12 moves it to mjx_robust/systems/push/)
+            scene = "mjx_robust.systems.push.scene" if (REPO / "mjx_robust/systems/push/scene.py").exists() else "mjx_robust.push.scene"
+            cmd = [sys.executable, "-c", CHECK, target, json.dumps(modules), scene]
+            subprocess.run(cmd, check=True, env=env_check, cwd=tempfile.gettempdir())
     return 0
 
 
