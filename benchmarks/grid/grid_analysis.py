@@ -50,12 +50,13 @@ def analyse(folder: Path):
     import jax.numpy as jnp
 
     from mjx_robust import runfolder as io
-    from mjx_robust.runfolder import load_run
+    from mjx_robust.runner import load_run
     from mjx_robust.runner import STRESS_KEY_SALT
     from mjx_robust.stress import stress_costs
     from mjx_robust.systems.grid.scenarios import dispatch_problem
 
-    summary, scenario, pops = load_run(folder)
+    summary, scenario, run = load_run(folder)
+    pops = run.read_populations()
     stress = io.read_json(folder / "stress_test.json")
     problem = scenario.problem
     d = dispatch_problem(scenario.params)
@@ -116,9 +117,10 @@ def quench_demo(folder: Path, n_prior: int = 1000, seed: int = 0):
     from mjx_robust import samplers
     from mjx_robust.engine import Engine
     from mjx_robust.priors import sample_n
-    from mjx_robust.runfolder import load_run
+    from mjx_robust.runner import load_run
 
-    summary, scenario, pops = load_run(folder)
+    summary, scenario, run = load_run(folder)
+    pops = run.read_populations()
     problem, cfg = scenario.problem, scenario.config
     designs = jax.tree.map(jnp.asarray, io.unflatten_tree(pops, "designs", problem.design_shape()))
     design = jax.tree.map(jnp.asarray, io.unflatten_tree(pops, "design", problem.design_shape()))
