@@ -20,7 +20,6 @@ process 0 writes the run folder (:func:`is_writer`).
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Sequence
 from typing import Any

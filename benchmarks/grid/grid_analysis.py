@@ -50,8 +50,7 @@ def analyse(folder: Path):
     import jax.numpy as jnp
 
     from mjx_robust import runfolder as io
-    from mjx_robust.runner import load_run
-    from mjx_robust.runner import STRESS_KEY_SALT
+    from mjx_robust.runner import STRESS_KEY_SALT, load_run
     from mjx_robust.stress import stress_costs
     from mjx_robust.systems.grid.scenarios import dispatch_problem
 
