@@ -377,6 +377,27 @@ def markdown_report(records: Sequence[RunRecord], *, title: str = "Results", fig
 COLOURS = {"mala": "tab:orange", "rmh": "tab:blue", "gd": "tab:green", "dr": "tab:gray"}
 
 
+def _panels(n: int):
+    """A figure with ``n`` panels side by side (matplotlib without a display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(1, n, figsize=(5.0 * n, 3.6), squeeze=False)
+
+
+def _save(fig, out: str | os.PathLike) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def _curves(records: Sequence[RunRecord], metric: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     by_method: dict[str, list[np.ndarray]] = {}
     for r in records:
@@ -393,13 +414,8 @@ def plot_curves(
     records: Sequence[RunRecord], out: str | os.PathLike, metric: str = "test_cost_mean", log_scale: bool | None = None
 ) -> Path:
     """Training curves, one panel per matrix: mean over seeds with the min/max band, per method (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     groups = _groups(records)
-    fig, axes = plt.subplots(1, len(groups), figsize=(5.0 * len(groups), 3.6), squeeze=False)
+    fig, axes = _panels(len(groups))
     for ax, (name, group) in zip(axes[0], groups.items()):
         for method, (rounds, values) in _curves(group, metric).items():
             mean = np.nanmean(values, axis=0)
@@ -413,26 +429,16 @@ def plot_curves(
         if log_scale or (log_scale is None and positive):
             ax.set_yscale("log")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Path:
     """Stress-test cost histograms of the initial and the repaired design, per run of each matrix (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     groups = {k: [r for r in g if r.stress and "histogram" in r.stress] for k, g in _groups(records).items()}
     groups = {k: g for k, g in groups.items() if g}
     if not groups:
         raise RunDirError("no stress test with a histogram among these runs (run `mjx-robust stress-test` first)")
-    fig, axes = plt.subplots(1, len(groups), figsize=(5.0 * len(groups), 3.6), squeeze=False)
+    fig, axes = _panels(len(groups))
     for ax, (name, group) in zip(axes[0], groups.items()):
         shown_before = False
         for r in group:
@@ -458,12 +464,7 @@ def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Pat
         ax.set_xlabel("cost J on prior samples")
         ax.set_ylabel("fraction")
         ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def reproduce(
