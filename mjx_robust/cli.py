@@ -181,12 +181,20 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from mjx_robust.experiments import collect, markdown_report
-    from mjx_robust.runfolder import atomic_write_bytes
+    from mjx_robust.claims import PAPER_SCENARIOS
+    from mjx_robust.experiments import collect, expected_runs, markdown_report
+    from mjx_robust.runfolder import atomic_write_bytes, read_json
 
     records = collect(args.run_dirs)
-    figures = dict(f.split("=", 1) for f in args.figure or [])
-    text = markdown_report(records, title=args.title, figures=figures)
+    figures = {}
+    for item in args.figure or []:
+        if "=" not in item:
+            raise MjxRobustError(f"--figure expects MATRIX:LABEL=PATH, got {item!r}")
+        label, path = item.split("=", 1)
+        figures[label] = path
+    expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None
+    reasons = read_json(args.missing) if args.missing else None
+    text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)
     if args.out:
         atomic_write_bytes(args.out, text.encode())
         print(f"wrote {args.out} ({len(records)} runs)")
@@ -309,6 +317,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_rp.add_argument("--out", default=None, help="markdown file (default: print)")
     p_rp.add_argument("--title", default="Results")
     p_rp.add_argument("--figure", action="append", metavar="MATRIX:LABEL=PATH", help="a figure to show under a matrix's table")
+    p_rp.add_argument("--claims", action="store_true", help="add the table of the paper's claims with verdicts")
+    p_rp.add_argument("--expect", choices=("paper",), default=None, help="list which runs of the paper's 8 x 4 x 4 experiment are missing")
+    p_rp.add_argument(
+        "--missing", default=None, metavar="JSON", help='reasons for missing runs: {"SCENARIO/METHOD-sSEED" or "SCENARIO": "reason"}'
+    )
     p_rp.set_defaults(func=_cmd_report)
     return parser
 
