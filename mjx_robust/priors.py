@@ -9,6 +9,19 @@ The classes here cover what the paper's environments need; users may pass any
 object with the same two methods (see :func:`check_prior`). Populations are
 drawn with :func:`sample_n`, which vmaps ``sample`` over split keys, so a
 prior only ever describes one chain.
+
+**Standard-normal maps.** The rare-event estimators (:mod:`mjx_robust.estimate`)
+work in a *standard space* where the prior is exactly ``N(0, I)``; a prior that
+supports them has two more pure methods:
+
+* ``from_standard(z) -> position``: ``z`` has the structure and shapes of a position,
+  and if ``z ~ N(0, I)`` elementwise then ``from_standard(z)`` is distributed exactly
+  as ``sample(key)`` (a transport map, e.g. ``loc + scale z`` or a Rosenblatt map);
+* ``to_standard(position) -> z``: its inverse on the support.
+
+The target of an estimator is then the sampling distribution itself, not ``log_prob``
+(which for :class:`SmoothUniform` is a smoothed density). :func:`missing_standard_map`
+says what a prior lacks.
 """
 
 from __future__ import annotations
@@ -30,6 +43,12 @@ __all__ = [
     "Joint",
     "sample_n",
     "check_prior",
+    "missing_standard_map",
+    "check_standard_map",
+    "standard_normal_cdf",
+    "standard_normal_quantile",
+    "uniform_from_standard",
+    "uniform_to_standard",
 ]
 
 PyTree = Any
@@ -42,6 +61,35 @@ class Prior(Protocol):
     def sample(self, key: jax.Array) -> PyTree: ...
 
     def log_prob(self, x: PyTree) -> jax.Array: ...
+
+
+def standard_normal_cdf(z: jax.Array) -> jax.Array:
+    """``Phi(z)``, the standard normal CDF."""
+    return jax.scipy.special.ndtr(z)
+
+
+def standard_normal_quantile(u: jax.Array) -> jax.Array:
+    """``Phi^{-1}(u)``, with ``u`` clipped into the open interval so the result is finite."""
+    tiny = jnp.finfo(jnp.result_type(u, jnp.float32)).tiny
+    eps = jnp.finfo(jnp.result_type(u, jnp.float32)).epsneg
+    return jax.scipy.special.ndtri(jnp.clip(u, tiny, 1.0 - eps))
+
+
+def uniform_from_standard(z: jax.Array, low: Any, high: Any) -> jax.Array:
+    """``low + (high - low) Phi(z)``: ``U(low, high)`` from ``z ~ N(0, 1)``.
+
+    Computed from the nearer wall (``high - (high - low) Phi(-z)`` for ``z > 0``) to keep
+    float32 precision in both tails.
+    """
+    width = high - low
+    return jnp.where(z <= 0, low + width * standard_normal_cdf(z), high - width * standard_normal_cdf(-z))
+
+
+def uniform_to_standard(x: jax.Array, low: Any, high: Any) -> jax.Array:
+    """The inverse of :func:`uniform_from_standard`, finite on the closed interval."""
+    width = high - low
+    lower = (x - low) / width
+    return jnp.where(lower <= 0.5, standard_normal_quantile(lower), -standard_normal_quantile((high - x) / width))
 
 
 def _as_shape(shape: int | Sequence[int] | None, *arrays: Any) -> tuple[int, ...]:
@@ -74,6 +122,13 @@ class Normal:
     def log_prob(self, x: jax.Array) -> jax.Array:
         z = (x - self.loc) / self.scale
         return jnp.sum(-0.5 * z * z - jnp.log(self.scale) - 0.5 * math.log(2 * math.pi))
+
+    def from_standard(self, z: jax.Array) -> jax.Array:
+        """``loc + scale * z``."""
+        return self.loc + self.scale * z
+
+    def to_standard(self, x: jax.Array) -> jax.Array:
+        return (x - self.loc) / self.scale
 
     def __repr__(self) -> str:
         return f"Normal(shape={self.shape})"
@@ -123,6 +178,14 @@ class SmoothUniform:
         walls = jax.nn.log_sigmoid(self._k * (x - self.low)) + jax.nn.log_sigmoid(self._k * (self.high - x))
         return jnp.sum(walls - self._log_width)
 
+    def from_standard(self, z: jax.Array) -> jax.Array:
+        """``low + (high - low) * Phi(z)``: exactly the plain uniform that :meth:`sample` draws
+        (not the smoothed density of :meth:`log_prob`)."""
+        return uniform_from_standard(z, self.low, self.high)
+
+    def to_standard(self, x: jax.Array) -> jax.Array:
+        return uniform_to_standard(x, self.low, self.high)
+
     def __repr__(self) -> str:
         return f"SmoothUniform(shape={self.shape}, sharpness={self.sharpness})"
 
@@ -153,6 +216,17 @@ class Joint:
         parts = self._treedef.flatten_up_to(x)
         return sum(p.log_prob(v) for p, v in zip(self._leaves, parts))
 
+    def from_standard(self, z: PyTree) -> PyTree:
+        """Each component's own map on its part of ``z`` (same structure as a sample)."""
+        check_standard_map(self, "Joint prior")
+        parts = self._treedef.flatten_up_to(z)
+        return jax.tree.unflatten(self._treedef, [p.from_standard(v) for p, v in zip(self._leaves, parts)])
+
+    def to_standard(self, x: PyTree) -> PyTree:
+        check_standard_map(self, "Joint prior")
+        parts = self._treedef.flatten_up_to(x)
+        return jax.tree.unflatten(self._treedef, [p.to_standard(v) for p, v in zip(self._leaves, parts)])
+
     def __repr__(self) -> str:
         return f"Joint({self.components!r})"
 
@@ -160,6 +234,27 @@ class Joint:
 def sample_n(prior: Prior, key: jax.Array, n: int) -> PyTree:
     """Draw ``n`` independent samples, stacked along a new leading axis."""
     return jax.vmap(prior.sample)(jax.random.split(key, n))
+
+
+def missing_standard_map(prior: Any) -> list[str]:
+    """What ``prior`` lacks for the standard-space estimators (empty when it has both maps).
+
+    A :class:`Joint` prior has them when every component does; each missing method is
+    named with its component.
+    """
+    if isinstance(prior, Joint):
+        return [f"component {p!r}: {m}" for p in prior._leaves for m in missing_standard_map(p)]
+    return [f".{m}()" for m in ("from_standard", "to_standard") if not callable(getattr(prior, m, None))]
+
+
+def check_standard_map(prior: Any, what: str = "prior") -> None:
+    """Raise :class:`ProblemError` unless ``prior`` has ``from_standard`` and ``to_standard``."""
+    missing = missing_standard_map(prior)
+    if missing:
+        raise ProblemError(
+            f"{what} {prior!r} has no standard-normal map (missing {', '.join(missing)}); the estimators other than 'mc' need "
+            "from_standard(z) -> position (z ~ N(0, I) gives a prior sample) and to_standard(position) -> z"
+        )
 
 
 def check_prior(prior: Any, what: str = "prior") -> None:
