@@ -130,5 +130,23 @@ class ObjectPrior:
         lp += -0.5 * (zh * zh + zr * zr) - math.log(self.obs_noise_h * self.obs_noise_r * 2 * math.pi)
         return lp
 
+    def from_standard(self, z: jax.Array) -> jax.Array:
+        """The Rosenblatt map of :meth:`sample`: ``z ~ N(0, I_7)`` gives a prior sample.
+
+        ``h, r, m, mu`` are uniform in ``Phi(z_0..3)``, ``h_com = h * U(com)(z_4)``, and the
+        observations are ``h + obs_noise_h z_5``, ``r + obs_noise_r z_6``.
+        """
+        u = lambda i, lo_hi: priors.uniform_from_standard(z[i], *lo_hi)  # noqa: E731
+        h, r, m, mu = u(0, self.height), u(1, self.radius), u(2, self.mass), u(3, self.friction)
+        h_com = h * u(4, self.com)
+        return jnp.stack([h, r, m, mu, h_com, h + self.obs_noise_h * z[5], r + self.obs_noise_r * z[6]]).astype(jnp.float32)
+
+    def to_standard(self, y: jax.Array) -> jax.Array:
+        h, r, m, mu, h_com, h_obs, r_obs = (y[i] for i in range(7))
+        u = lambda v, lo_hi: priors.uniform_to_standard(v, *lo_hi)  # noqa: E731
+        z = [u(h, self.height), u(r, self.radius), u(m, self.mass), u(mu, self.friction), u(h_com / h, self.com)]
+        z += [(h_obs - h) / self.obs_noise_h, (r_obs - r) / self.obs_noise_r]
+        return jnp.stack(z).astype(jnp.float32)
+
     def __repr__(self) -> str:
         return f"ObjectPrior(height={self.height}, radius={self.radius}, mass={self.mass}, friction={self.friction}, com={self.com})"
