@@ -7,17 +7,29 @@ method     what it does
 =========  ==============================================================================
 ``mc``     plain Monte Carlo on prior samples (as the stress test); exact Clopper-Pearson
            and Wilson intervals. Needs ``~ 100 / P`` calls for a useful interval.
-``is``     importance sampling from a Gaussian mixture fitted (in standard space) to the
-           predicted failures, mixed defensively with the prior; plain and self-normalised
-           estimators, their effective sample sizes, a delta-method interval.
+``is``     importance sampling from a mixture of isotropic Gaussians fitted (in standard
+           space) to the predicted failures, mixed defensively with the prior; plain and
+           self-normalised estimators, their effective sample sizes, a delta-method
+           interval on the plain (unbiased) one. As good as the predicted failures.
 ``smc``    adaptive tempered sequential Monte Carlo towards the failure set: targets
-           ``pi_b(z) ~ N(z; 0, I) exp(b min(s(z), 0))`` for ``b`` from 0 upwards, each increment
-           chosen so the incremental weights keep an ESS of ``ess_fraction * N``; MALA moves
-           (gradients through the simulator), RMH or pCN.
-``subset`` subset simulation (adaptive multilevel splitting): levels ``s >= L_k`` at the
-           ``1 - p0`` quantile of the particles' scores, each conditional level explored by
-           pCN (or MALA) moves on the prior restricted to the level set.
+           ``pi_b(z) ~ N(z; 0, I) exp(b min(s(z), 0))`` for ``b`` from 0 upwards, each
+           increment chosen (bisection, blackjax's ``dichotomy`` and ``log_ess``) so that the
+           incremental weights keep an ESS of ``ess_fraction * N`` (0.7); multinomial
+           resampling (blackjax); ``moves`` MALA steps per level through the simulator's
+           gradient (or RMH, pCN), step size adapted to the acceptance rate; stops once
+           ``ess_fraction`` of the particles fail, and ``P = Z_b mean(1{failed})``.
+``subset`` subset simulation in its SMC form (adaptive multilevel splitting, Cerou et al.
+           2012): each level ``s >= L_k`` is the ``1 - p0`` quantile (0.8) of the particles'
+           scores; the survivors are resampled multinomially and moved by ``moves`` pCN
+           steps on the prior restricted to the level set (exactly reversible, so the
+           acceptance does not fall with the dimension; ``mala`` uses the prior's gradient,
+           the only one an exact level set has); ``P = prod_k p_k * mean(1{failed})``.
 =========  ==============================================================================
+
+``subset`` only uses the order of the scores, so it does not care how the score is
+scaled; ``smc`` tempers ``exp(b s)`` and does: a score that grows faster than the prior's
+log-density falls (``|y|^2`` against ``|z|^2 / 2`` in low dimension) makes its targets
+jump at ``b = 1/2`` and its particles lag (see ``benchmarks/estimators``).
 
 **Standard space.** ``is``, ``smc`` and ``subset`` work on ``z ~ N(0, I)`` with
 ``y = failure_prior.from_standard(z)`` (see :mod:`mjx_robust.priors`), so their target is
@@ -30,23 +42,32 @@ float margin. For a *boolean* ``failure_fn`` the cost is the importance function
 J - failure_level`` when a level is given (else ``s = J``, usable by ``subset`` and ``is``
 only), and the predicate decides at the end: ``smc`` weighs the final particles by
 ``1{failed} exp(-b min(s, 0))``, and ``subset`` adds, level by level, the predicate's
-failures that fall below the next level (``P = sum_k P(s >= L_k) Pr[failed, s < L_{k+1} | s >=
-L_k]``), so both stay exact whatever the relation between predicate and cost. A
-non-finite cost is a failure with score ``+inf``.
+failures that fall below the next level (``P = sum_k P(s >= L_k) Pr[failed, s < L_{k+1} |
+s >= L_k]``), so both stay exact whatever the relation between predicate and cost (a
+failure the cost does not lead to is only seen by plain Monte Carlo on the level where it
+drops out). A non-finite cost is a failure with score ``+inf``.
 
 **Intervals.** ``smc`` and ``subset`` resample multinomially, so the variance of their
 estimate is estimated from one run by Lee & Whiteley's genealogy estimator (Biometrika
-2018; consistent for adaptive SMC, Du & Guyader 2021) from the particles' original
-ancestors; the interval is log-normal with that variance. ``is`` uses the delta method on
-the plain estimator (the proposal and the prior are both normalised, so it is unbiased).
+2018; consistent for adaptive SMC, Du & Guyader 2021) from the particles' generation-0
+ancestors; the interval is log-normal with that variance. (It cannot see a bias from
+particles that lag behind their target, as in ``smc``'s case above.) ``is`` uses the delta
+method on the plain estimator (the proposal and the prior are both normalised).
 
 **Batching.** Every method is one pure function of ``(design, key)``: particles are batched
 with ``vmap``, the adaptive loop is a ``lax.while_loop`` (no host loop per level or
-chain), and :func:`estimate_repeats` runs independent repeats in one compiled call
-(``vmap`` over keys). ``sharding`` (a ``NamedSharding`` over the chain axis, as for
-:func:`~mjx_robust.stress.stress_test`) spreads the particles over devices. Simulator calls
-are counted where they happen, per repeat; ``gradient_calls`` counts the calls that also
-differentiated the simulator (MALA).
+chain), and :func:`estimate_repeats` runs independent repeats in one compiled call (a
+``lax.map`` over keys, which compiles as one repeat does). ``sharding`` (a
+``NamedSharding`` over the chain axis, ``mjx_robust.sharding.chain_sharding``) spreads the
+particles or samples over devices; with a particle count divisible by the devices the
+numbers are those of one device. Compiled estimators are cached per problem, method,
+budget, options and shapes. Simulator calls are counted where they happen, per repeat;
+``gradient_calls`` counts the calls that also differentiated the simulator (MALA).
+
+Thin wrappers to come: ``mjx-robust estimate DIR`` (a run folder's best design and failure
+chains -> ``estimate(..., predicted_failures=chains)`` -> ``Estimate.to_dict()`` as
+``estimate.json``), a recording of ``Estimate.modes().modes[i].representative``, and the
+scenario agreement runs against ``method="mc"`` with a large budget.
 """
 
 from __future__ import annotations
@@ -670,6 +691,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
     n_keep = max(1, int(math.ceil(p0 * n)))
 
     def hinge(s):
+        """The tempered log-likelihood ``min(s, 0)``: 0 on the failure set, negative below it."""
         return jnp.minimum(s, 0.0)
 
     # one particle, one simulator call

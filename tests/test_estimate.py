@@ -71,6 +71,7 @@ def coverage(results, p_true):
     return np.mean([r.interval[0] <= p_true <= r.interval[1] for r in results])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cell", ["linear-1e-2", "sphere-1e-2"])
 def test_mc_intervals_cover(cell):
     _, p_true = CELLS[cell]
@@ -83,6 +84,7 @@ def test_mc_intervals_cover(cell):
     assert abs(ps.mean() / p_true - 1) < 3 * math.sqrt(p_true * (1 - p_true) / 2000 / REPEATS) / p_true
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["is", "smc", "subset"])
 @pytest.mark.parametrize("cell", ["linear-1e-6", "sphere-1e-4"])
 def test_rare_event_intervals_cover(method, cell):
@@ -94,6 +96,7 @@ def test_rare_event_intervals_cover(method, cell):
     assert max(r.simulator_calls for r in res) <= CONFIG[method]["budget"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["is", "smc", "subset"])
 def test_rare_event_accuracy_at_1e6_in_100_dimensions(method):
     _, p_true = CELLS["linear-1e-6"]
@@ -126,6 +129,7 @@ def test_counts_and_result_record():
     )
 
 
+@pytest.mark.slow
 def test_boolean_predicate_counts_failures_below_the_levels():
     """A boolean failure_fn that the cost does not order: failure iff a.y >= t_1 or a.y <= -t_2, cost a.y.
 
@@ -265,3 +269,42 @@ def test_smooth_uniform_map_is_the_plain_uniform():
     x = np.asarray(prior.from_standard(jax.random.normal(KEY, (20_000,))))
     assert kstest((x + 2.0) / 5.0, "uniform").pvalue > 1e-3
     assert x.min() >= -2.0 and x.max() <= 3.0
+
+
+# --- sharding ---------------------------------------------------------------------------------------
+
+SHARDED = """
+import json, jax
+from mjx_robust import sharding
+from mjx_robust.estimate import estimate
+from mjx_robust.systems.toy import rare
+problem = rare.rare_event_problem(2)
+design, _ = rare.linear_design(2, 1e-4)
+mesh = sharding.chain_sharding(sharding.make_mesh(2))
+out = {}
+for method, options in (("smc", {"particles": 400}),):
+    a = estimate(problem, design, jax.random.key(1), method, 20_000, **options)
+    b = estimate(problem, design, jax.random.key(1), method, 20_000, sharding=mesh, **options)
+    out[method] = [a.p, b.p, a.simulator_calls, b.simulator_calls, a.interval, b.interval]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_sharded_estimates_equal_unsharded():
+    """Particles split over two CPU devices draw the same numbers: the same estimate, calls and interval."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2 " + os.environ.get("XLA_FLAGS", "")
+    code = "from mjx_robust import xla_cpu; xla_cpu.apply()\n" + SHARDED
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    for method, (pa, pb, ca, cb, ia, ib) in out.items():
+        assert ca == cb, method
+        assert pb == pytest.approx(pa, rel=1e-5), method
+        assert ib == pytest.approx(ia, rel=1e-4), method
