@@ -301,6 +301,7 @@ def _model(problem: Problem, standard: bool) -> _Model:
     prior = problem.failure_prior
     if standard:
         check_standard_map(prior, f"{problem.name}: failure_prior")
+    problem.check()
     kind = _failure_kind(problem)
     y0 = problem.failure_shape()
     flat0, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), y0))
@@ -782,7 +783,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
             u = dichotomy(fun, -25.0, 25.0, eps=1e-3, max_iter=80)
             u = jnp.where(jnp.isnan(u), -25.0, u)
             delta = jnp.exp(u)
-            final = frac_fail >= ess_fraction
+            final = (frac_fail >= ess_fraction) | ~jnp.any(finite)  # nothing left to temper towards
             return level + delta, logg(delta), final
         s_desc = -jnp.sort(-s)
         lvl = s_desc[n_keep - 1]

@@ -221,6 +221,9 @@ def test_prior_without_standard_map_raises(method):
 def test_mc_needs_no_standard_map_and_a_problem_without_failure_raises():
     r = estimate(_small_problem(_NoMap()), jnp.array([0.0]), KEY, "mc", 4000)
     assert 0.4 < r.p < 0.6 and r.interval[0] < 0.5 < r.interval[1]
+    # mc draws the stress test's samples (one key per sample index): the same failures
+    stress = mr.stress_test(_small_problem(_NoMap()), jnp.array([0.0]), KEY, n=4000, batch=1000)
+    assert stress["failure_rate"] == r.p
     no_failure = mr.Problem(
         cost=lambda x, y: jnp.sum(y), design_prior=priors.Normal(0.0, 1.0, shape=(1,)), failure_prior=priors.Normal(0.0, 1.0, shape=(2,))
     )
@@ -308,3 +311,37 @@ def test_sharded_estimates_equal_unsharded():
         assert ca == cb, method
         assert pb == pytest.approx(pa, rel=1e-5), method
         assert ib == pytest.approx(ia, rel=1e-4), method
+
+
+@pytest.mark.parametrize("method,kernel", [("smc", "rmh"), ("smc", "pcn"), ("subset", "mala")])  # the defaults: above
+def test_move_kernels_sample_their_level(method, kernel):
+    """After one level the particles follow that level's target, ``N(0, I) exp(b min(s, 0))`` (smc)
+    or ``N(0, I) 1{s >= L}`` (subset), here along ``a`` for ``s = a . y - t`` in d = 2: their mean
+    and standard deviation within 5 standard errors of the exact ones (by quadrature). The
+    standard errors count the particles' distinct ancestors, not the particles."""
+    from scipy.stats import norm
+
+    design, _ = rare.linear_design(2, 0.1)  # so that a good share of the particles fails after one level
+    t = float(np.asarray(design["offsets"])[0])
+    problem = rare.rare_event_problem(2)
+    r = estimate(problem, design, KEY, method, 100_000, particles=2000, moves=10, kernel=kernel, max_levels=1)
+    assert r.diagnostics["levels"] == 1
+    level = r.levels["level"][0]
+    a = np.ones(2) / np.sqrt(2)
+    grid = np.linspace(-8.0, 12.0, 400_001)
+    if method == "smc":
+        dens = norm.pdf(grid) * np.exp(level * np.minimum(grid - t, 0.0))
+    else:
+        dens = norm.pdf(grid) * (grid - t >= level)
+    dens /= dens.sum()
+    fail_share = dens[grid >= t].sum()
+    assert abs(r.diagnostics["final_failed_fraction"] - fail_share) <= 5 * math.sqrt(
+        fail_share * (1 - fail_share) / r.diagnostics["distinct_ancestors"]
+    )
+    x = np.asarray(r.failures) @ a  # the failing particles follow the target restricted to x >= t
+    inside = grid >= t
+    mean = np.sum(grid[inside] * dens[inside]) / dens[inside].sum()
+    sd = math.sqrt(np.sum((grid[inside] - mean) ** 2 * dens[inside]) / dens[inside].sum())
+    n_eff = len(np.unique(r.failure_groups))
+    assert abs(x.mean() - mean) <= 5 * sd / math.sqrt(n_eff), (x.mean(), mean)
+    assert abs(x.std() - sd) <= 5 * sd / math.sqrt(n_eff), (x.std(), sd)
