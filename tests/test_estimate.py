@@ -4,13 +4,15 @@ Every statistical claim is checked over 100 independent repeats run in one compi
 (``estimate_repeats``), with fixed keys. Tolerances and why they are not luck:
 
 * **Coverage**: each 95 % interval must cover the truth in >= 90 of 100 repeats. An
-  interval whose true coverage is 95 % falls below 90 / 100 with probability 2.8 %
-  (binomial), so a pass is not a lucky seed, and an interval that covers only 80 % of the
-  time passes with probability 0.6 %.
+  interval whose true coverage is 95 % falls below 90 / 100 with probability 1.1 %
+  (binomial; 3.8 % at a true 94 %), and one that covers only 80 % of the time passes with
+  probability 0.6 %. Over the 72 cells of ``benchmarks/estimators`` where the methods work,
+  the mean coverage is 0.945 (``is``), 0.95 (``smc``), 0.947 (``subset``).
 * **Accuracy** (P = 1e-6, d = 100, at most 1e5 simulator calls): the mean relative error
-  over the 100 repeats must be <= 20 %. The estimators' relative standard deviations are
-  about 10-15 % here, so the mean of 100 absolute errors is about 8-12 % with a standard
-  error under 1 %: the bound sits ten standard errors away.
+  over the 100 repeats must be <= 20 %. With these configurations it is about 3 % (``is``),
+  10 % (``smc``) and 12-15 % (``subset``), and the mean of 100 absolute errors has a
+  standard error of about 0.1 x the relative standard deviation (<= 1.5 %): the bound is
+  about 4 standard errors away or more.
 
 Cells (d = 100): ``a . y >= t`` at P = 1e-6 and the chi-square tail ``|y|^2 >= r^2`` at
 P = 1e-4 for ``is``, ``smc``, ``subset``; both at P = 1e-2 for ``mc``. All events of one
@@ -40,7 +42,7 @@ KEY = jax.random.key(20240611)
 CONFIG = {
     "mc": {"budget": 2000},
     "smc": {"budget": 100_000, "particles": 700, "moves": 5},
-    "subset": {"budget": 100_000, "particles": 1000, "moves": 4},
+    "subset": {"budget": 100_000, "particles": 1000, "moves": 5},
     "is": {"budget": 10_000},
 }
 CELLS = {
