@@ -537,6 +537,10 @@ def fit_proposal(
         log_w.append(math.log(mw.sum() / w.sum()))
         means.append(mean)
         sds.append(math.sqrt(scale * max(1.0, spread)))
+    while len(log_w) < components:  # padded to a fixed size (weight 0): one compiled estimator for any fit
+        log_w.append(-math.inf)
+        means.append(np.zeros(d))
+        sds.append(1.0)
     return ImportanceProposal(
         jnp.asarray(log_w, jnp.float32), jnp.asarray(np.stack(means), jnp.float32), jnp.asarray(sds, jnp.float32), jnp.float32(defensive)
     )
@@ -979,7 +983,7 @@ def _prepare(problem, design, method, budget, predicted_failures, sharding, opti
         )
         core = _is_core(model, prop, budget, opts, sharding)
         extra = (prop,)
-        opts = {**opts, "proposal_components": int(prop.means.shape[0])}
+        opts = {**opts, "proposal_components": int(np.sum(np.isfinite(np.asarray(prop.log_weights))))}
     else:
         core = _particle_core(model, method, opts, sharding)
     return budget, opts, core, extra
