@@ -127,6 +127,22 @@ def _before_repair(scenario: Scenario, engine: Engine, result: RunResult, key) -
     return initial_design, before.failures
 
 
+def failure_spread(problem, failures) -> float | None:
+    """Mean pairwise distance of a failure population in the prior's standard-normal space
+    (a diversity measure: 0 when every chain sits on one point), or None without the map."""
+    from mjx_robust.priors import missing_standard_map
+
+    if missing_standard_map(problem.failure_prior):
+        return None
+    z = jax.vmap(lambda y: jnp.concatenate([jnp.ravel(v) for v in jax.tree.leaves(problem.failure_prior.to_standard(y))]))(failures)
+    z = np.asarray(z, dtype=np.float64)
+    n = z.shape[0]
+    if n < 2:
+        return None
+    d = np.sqrt(np.maximum(((z[:, None, :] - z[None, :, :]) ** 2).sum(-1), 0.0))
+    return float(d[np.triu_indices(n, 1)].mean())
+
+
 def _cost_stats(costs: np.ndarray, values: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = {"min": float(np.min(costs)), "mean": float(np.mean(costs)), "max": float(np.max(costs))}
     if values:
@@ -234,6 +250,7 @@ def run_scenario(
         "final": {name: hist[name][-1] for name in ("test_cost_mean", "test_cost_max", "test_failure_rate")},
         "predicted_failure_costs": _cost_stats(pred_costs, values=True),
         "before_repair_failure_costs": _cost_stats(before_costs),
+        "failure_spread": failure_spread(problem, result.failures),
     }
     if sharding.is_writer():
         io.write_json(folder.summary, summary)

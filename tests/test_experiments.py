@@ -22,6 +22,7 @@ def test_matrix_then_plot_then_report(tmp_path, capsys):
     for r in records:
         assert r.stress["samples"] == 500 and "before_repair" in r.stress
         assert sum(r.stress["histogram"]["after"]) + r.stress["histogram"]["after_nonfinite"] == 500
+        assert r.summary["failure_spread"] > 0  # the diversity of the failure population (claim 11)
     # a second call reruns nothing: the summaries are untouched
     stamp = {r.folder: (r.folder / "summary.json").stat().st_mtime_ns for r in records}
     assert main(argv) == 0
