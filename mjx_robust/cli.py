@@ -104,15 +104,20 @@ def _cmd_run(args) -> int:
     finally:
         if progress:
             progress.close()
-    final = {k: _num(v) for k, v in summary["final"].items()}
-    pred = {k: _num(v) for k, v in summary["predicted_failure_costs"].items() if k != "values"}
+    final, pred = summary.get("final") or {}, summary.get("predicted_failure_costs") or {}
     print(
         f"{summary['scenario']} {summary['method']} seed {summary['seed']}: "
-        f"test cost mean {final['test_cost_mean']:.4g} max {final['test_cost_max']:.4g}; "
-        f"predicted failures cost {pred['min']:.4g}..{pred['max']:.4g}; "
-        f"{summary['wall_time_s']:.1f} s -> {args.out}"
+        f"test cost mean {_g(final, 'test_cost_mean')} max {_g(final, 'test_cost_max')}; "
+        f"predicted failures cost {_g(pred, 'min')}..{_g(pred, 'max')}; "
+        f"{_g(summary, 'wall_time_s', '.1f')} s -> {args.out}"
     )
     return 0
+
+
+def _g(record, key: str, fmt: str = ".4g") -> str:
+    """``record[key]`` formatted, ``?`` where a (hand-edited) record lacks it or holds no number."""
+    value = _num(record.get(key, "?")) if isinstance(record, dict) else "?"
+    return format(value, fmt) if isinstance(value, (int, float)) and not isinstance(value, bool) else "?"
 
 
 def _cmd_stress(args) -> int:
@@ -260,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument(
         "--resume",
         action="store_true",
-        help="continue an interrupted run in --out (starts one if --out is empty or absent; a finished run is reported, not rerun)",
+        help="continue an interrupted run in --out (starts one if --out is empty or absent; a finished run with the same settings is reported, not rerun)",
     )
     p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
     p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
@@ -363,11 +368,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         _maybe_distributed(args)
         return int(args.func(args) or 0)
     except MjxRobustError as exc:
-        sys.stderr.write(f"mjx-robust: error: {exc}\n")
+        sys.stderr.write(f"mjx-robust: error: {_one_line(exc)}\n")
+        return 2
+    except OSError as exc:  # a file-system error the library did not name (a full disk, a vanished folder)
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        sys.stderr.write(f"mjx-robust: error: {_one_line(exc.strerror or exc)}{where}\n")
         return 2
     except KeyboardInterrupt:
-        sys.stderr.write("mjx-robust: interrupted; finished rounds are checkpointed (use --resume)\n")
+        sys.stderr.write(f"mjx-robust: interrupted{_INTERRUPTED.get(args.command, '')}\n")
         return 130
+
+
+#: what Ctrl-C leaves behind, per command (the others write their file only when done)
+_INTERRUPTED = {
+    "run": "; finished rounds are checkpointed (the same command with --resume continues)",
+    "matrix": "; run the same command again to resume",
+    "stress-test": "; nothing was written",
+    "validate": "; nothing was written",
+    "record": "; nothing was written",
+}
+
+
+def _one_line(message) -> str:
+    return " ".join(str(message).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

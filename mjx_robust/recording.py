@@ -48,8 +48,11 @@ def recording(path: str | os.PathLike, application_id: str = "mjx_robust") -> It
             yield rec
             rec.flush()
         rec.disconnect()
-        os.chmod(tmp, 0o644)
+        from mjx_robust.runfolder import file_mode, fsync_dir
+
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
+        fsync_dir(path.parent)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

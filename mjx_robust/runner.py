@@ -28,7 +28,17 @@ from mjx_robust.runfolder import RunFolder
 from mjx_robust.scenarios import Artifacts, Scenario, import_plugins, load
 from mjx_robust.stress import stress_test
 
-__all__ = ["run_scenario", "stress_test_run", "validate_run", "record_run", "load_run", "versions", "device_info", "RunFolder"]
+__all__ = [
+    "run_scenario",
+    "stress_test_run",
+    "validate_run",
+    "record_run",
+    "load_run",
+    "check_seed",
+    "versions",
+    "device_info",
+    "RunFolder",
+]
 
 STRESS_KEY_SALT = 0x57E55  # the stress test's samples come from fold_in(key(seed), salt)
 BEFORE_KEY_SALT = 0xBEF0  # the "before repair" prediction's key
@@ -58,6 +68,19 @@ def device_info() -> dict[str, Any]:
     }
 
 
+SEED_RANGE = (-(2**63), 2**63 - 1)  # what jax.random.key takes
+
+
+def check_seed(seed: Any, what: str = "--seed") -> int:
+    """``seed`` as an int JAX can key with, or a ConfigError."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ConfigError(f"{what} must be an integer; got {seed!r}")
+    seed = int(seed)
+    if not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
+        raise ConfigError(f"{what} must be an integer in [-2**63, 2**63 - 1]; got {seed}")
+    return seed
+
+
 def _request(scenario_name: str, method: str | None, seed: int, overrides: Mapping[str, Any], imports: list[str]) -> dict[str, Any]:
     request = {"scenario": scenario_name, "method": method, "seed": int(seed), "overrides": {k: str(v) for k, v in overrides.items()}}
     if imports:
@@ -65,41 +88,99 @@ def _request(scenario_name: str, method: str | None, seed: int, overrides: Mappi
     return request
 
 
-def _check_folder(folder: RunFolder, request: Mapping[str, Any], resume: bool) -> dict[str, Any] | None:
-    """Refuse a folder the request cannot use; returns the finished summary to report, if any."""
-    if folder.path.exists() and not folder.path.is_dir():
-        raise RunDirError(f"{folder.path} exists and is not a folder")
+def _plain(value: Any) -> Any:
+    """``value`` as it reads back from JSON (tuples -> lists, non-finite -> null)."""
+    import json
+
+    return json.loads(json.dumps(io.jsonable(value)))
+
+
+def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenario: Scenario, seed: int) -> None:
+    """Refuse to resume or report a stored run that is not the one asked for: scenario, seed and the
+    full configuration and parameters are compared (not the command line: ``--method mala`` and the
+    scenario's default mala are the same run)."""
+    for key in ("scenario", "seed", "config", "params"):
+        if key not in stored:
+            raise RunDirError(f"cannot resume {folder}: {where.name} lacks {key!r} (damaged, or not an mjx_robust run)")
+    if stored["scenario"] != scenario.name:
+        raise RunDirError(f"cannot resume {folder}: it was started with scenario={stored['scenario']!r}, not {scenario.name!r}")
+    if stored["seed"] != seed:
+        raise RunDirError(f"cannot resume {folder}: it was started with seed={stored['seed']!r}, not {seed!r}")
+    for part, now in (("config", scenario.config.to_dict()), ("params", scenario.params_dict())):
+        was, now = stored[part], _plain(now)
+        if not isinstance(was, Mapping):
+            raise RunDirError(f"cannot resume {folder}: {where.name}: {part} is not a JSON object")
+        for name in sorted(set(was) | set(now)):
+            if was.get(name, "(absent)") != now.get(name, "(absent)"):
+                raise RunDirError(
+                    f"cannot resume {folder}: it was started with {name}={was.get(name, '(absent)')!r}, not {now.get(name, '(absent)')!r}"
+                )
+
+
+def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool) -> dict[str, Any] | None:
+    """Refuse a folder the request cannot use; returns the finished summary to report, if any.
+
+    Reads only: nothing is written before every check (request, folder) has passed.
+    """
+    path = folder.path
+    if path.exists() and not path.is_dir():
+        raise RunDirError(f"{path} exists and is not a folder")
+    if not path.exists():
+        return None
+    try:
+        names = {p.name for p in path.iterdir()}
+    except OSError as exc:
+        raise RunDirError(f"cannot read folder {path}: {exc.strerror or exc}") from exc
     if folder.is_finished():
-        if resume:
-            return io.read_json(folder.summary)
-        raise RunDirError(f"{folder.path} already holds a finished run (summary.json); choose another --out")
+        if not resume:
+            raise RunDirError(f"{path} already holds a finished run (summary.json); choose another --out")
+        summary = folder.read_summary()
+        _check_same_run(summary, folder.summary, path, scenario, seed)
+        folder.read_populations()  # the results it reports are there and readable
+        io.read_npz(folder.history)
+        return summary
     if folder.request.exists():
         stored = io.read_json(folder.request)
         if not resume:
-            raise RunDirError(f"{folder.path} holds an unfinished run; pass --resume to continue it, or choose another --out")
-        for key in ("scenario", "method", "seed", "overrides"):
-            if stored.get(key) != request[key]:
-                raise RunDirError(f"cannot resume {folder.path}: it was started with {key}={stored.get(key)!r}, not {request[key]!r}")
-    elif resume and folder.path.exists() and any(folder.path.iterdir()):
-        raise RunDirError(f"cannot resume {folder.path}: it has no run.json")
+            raise RunDirError(f"{path} holds an unfinished run; pass --resume to continue it, or choose another --out")
+        _check_same_run(stored, folder.request, path, scenario, seed)
+        if not folder.checkpoint.exists() and (folder.populations.exists() or folder.history.exists()):
+            raise RunDirError(
+                f"{path} holds results (populations.npz / history.npz) but neither summary.json nor checkpoint.npz: "
+                "damaged; nothing was changed, move it away or choose another --out"
+            )
+        return None
+    foreign = folder.foreign_files()
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise RunDirError(f"{path} is not empty and not a run folder (it holds {shown}); choose a new or empty --out")
+    ours = sorted(n for n in names if n in io.KNOWN_FILES)
+    if ours:
+        raise RunDirError(f"{path} holds {', '.join(ours)} but no run.json (damaged?); nothing was changed, choose another --out")
     return None
 
 
 def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[RunResult, float, int]:
     """The K rounds, checkpointed after each; resumes from the folder's checkpoint if there is one.
 
-    Returns the result, the seconds spent before this process resumed (0 for a fresh run)
-    and the round it resumed at.
+    Every round appends its history row to the round log and then replaces the checkpoint
+    (the state only: its size does not grow with the rounds). Returns the result, the
+    seconds spent before this process resumed (0 for a fresh run) and the round it resumed at.
     """
     t_start = time.perf_counter()
     state, start_round, history, elapsed = None, 0, None, 0.0
     if folder.checkpoint.exists():
-        state, start_round, history, elapsed = folder.read_checkpoint(engine.problem, HISTORY_KEYS)
+        state, start_round, history, elapsed = folder.read_checkpoint(
+            engine.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds
+        )
+    if sharding.is_writer():  # the log holds exactly the checkpoint's rounds (drops a torn or extra line)
+        folder.reset_rounds([{name: history[name][i] for name in HISTORY_KEYS} for i in range(start_round)] if start_round else None)
 
     def checkpoint(k: int, new_state, hist: dict[str, list[float]]) -> None:
         arrays_state = sharding.to_host(new_state)  # a collective when processes share the state: all take part
         if sharding.is_writer():
-            folder.write_checkpoint(arrays_state, k + 1, elapsed + time.perf_counter() - t_start, hist)
+            folder.append_round(k, {name: hist[name][-1] for name in HISTORY_KEYS})
+            folder.write_checkpoint(arrays_state, k + 1, elapsed + time.perf_counter() - t_start)
         if on_round is not None:
             on_round(k, cfg.rounds, hist)
 
@@ -170,6 +251,8 @@ def run_scenario(
     ``on_round(k, K, history)`` is called after every round (progress display).
     ``imports`` are modules that register user scenarios (recorded in the folder).
     """
+    # everything is checked (request, seed, devices, folder) before the folder is touched
+    seed = check_seed(seed)
     imports = import_plugins(list(imports))
     overrides = dict(overrides or {})
     if method is not None:
@@ -178,19 +261,19 @@ def run_scenario(
     request = _request(scenario_name, method, seed, overrides, imports)
     scenario = load(scenario_name, **overrides)
     cfg = scenario.config
-    finished = _check_folder(folder, request, resume)
+    engine = Engine(scenario.problem, cfg)  # resolves --devices
+    key = jax.random.key(seed)
+    finished = _check_folder(folder, scenario, seed, resume)
     if finished is not None:
-        return finished
+        return io.jsonable(finished)
 
     sharding.barrier("mjx_robust:run-folder-checked")  # every process has checked the folder before process 0 writes
     if sharding.is_writer():
-        folder.path.mkdir(parents=True, exist_ok=True)
+        folder.prepare()  # creates it, checks it is writable, removes temporaries of a killed run
         if not folder.request.exists():
             io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
 
-    key = jax.random.key(seed)
     t_start = time.perf_counter()
-    engine = Engine(scenario.problem, cfg)
     result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round)
     main_wall = earlier + time.perf_counter() - t_start
     initial_design, before_failures = _before_repair(scenario, engine, result, key)
@@ -254,8 +337,9 @@ def run_scenario(
     }
     if sharding.is_writer():
         io.write_json(folder.summary, summary)
-        if folder.checkpoint.exists():
-            folder.checkpoint.unlink()
+        for done in (folder.checkpoint, folder.rounds):
+            if done.exists():
+                done.unlink()
     return io.jsonable(summary)
 
 
@@ -288,19 +372,22 @@ def stress_test_run(
 
     With ``before`` the initial design (before repair) is tested on the same samples too.
     """
+    if samples is not None and int(samples) < 1:
+        raise ConfigError(f"--samples must be >= 1; got {samples}")
+    if batch is not None and int(batch) < 1:
+        raise ConfigError(f"--batch must be >= 1; got {batch}")
     summary, scenario, folder = load_run(path)
     cfg = scenario.config
     n = cfg.stress_samples if samples is None else int(samples)
-    if n < 1:
-        raise ConfigError(f"--samples must be >= 1; got {n}")
-    if batch is not None and batch < 1:
-        raise ConfigError(f"--batch must be >= 1; got {batch}")
     problem = scenario.problem
     pops = folder.read_populations()
-    design = io.unflatten_tree(pops, "design", problem.design_shape())
-    failures = io.unflatten_tree(pops, "failures", problem.failure_shape())
-    initial = io.unflatten_tree(pops, "initial_design", problem.design_shape()) if before else None
-    seed = int(summary["seed"]) if seed is None else int(seed)
+    where = folder.populations
+    design = io.unflatten_tree(pops, "design", problem.design_shape(), where=where)
+    failures = io.unflatten_tree(pops, "failures", problem.failure_shape(), lead=io._lead(pops, "failures"), where=where)
+    initial = io.unflatten_tree(pops, "initial_design", problem.design_shape(), where=where) if before else None
+    seed = check_seed(summary["seed"] if seed is None else seed, "the stress seed")
+    if sharding.is_writer():
+        folder.prepare()  # a read-only folder fails now, not after the samples
     key = jax.random.fold_in(jax.random.key(seed), STRESS_KEY_SALT)
     t0 = time.perf_counter()
     count = sharding.resolve_device_count(devices, ())  # batches are padded to a multiple of the count
@@ -332,7 +419,9 @@ def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int 
     if samples < 1:
         raise ConfigError(f"--samples must be >= 1; got {samples}")
     artifacts = folder.artifacts(scenario.problem)
-    seed = int(summary["seed"]) if seed is None else int(seed)
+    seed = check_seed(summary["seed"] if seed is None else seed, "--seed")
+    if sharding.is_writer():
+        folder.prepare()  # a read-only folder fails now, not after the replay
     t0 = time.perf_counter()
     report = scenario.spec.validate(scenario, artifacts, backend, int(samples), seed)
     report = {
@@ -352,6 +441,8 @@ def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int 
 def record_run(path: str | os.PathLike) -> Path:
     """(Re)write ``failures.rrd`` of a finished run (e.g. one run elsewhere with ``--no-record``)."""
     summary, scenario, folder = load_run(path)
+    artifacts = folder.artifacts(scenario.problem)
     if sharding.is_writer():
-        _write_recording(folder, scenario, folder.artifacts(scenario.problem))
+        folder.prepare()
+        _write_recording(folder, scenario, artifacts)
     return folder.recording
