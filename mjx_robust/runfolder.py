@@ -208,9 +208,10 @@ def read_json(path: str | os.PathLike) -> dict[str, Any]:
 def write_npz(path: str | os.PathLike, arrays: Mapping[str, Any]) -> None:
     import io
 
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
-    atomic_write_bytes(path, buf.getvalue())
+    with deferred_interrupt():  # Ctrl-C while serialising waits too: the file in hand is written
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+        atomic_write_bytes(path, buf.getvalue())
 
 
 def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -36,3 +36,23 @@ def finished_run(tmp_path_factory) -> Path:
     assert main(["run", *TINY_RUN, "--out", str(out)]) == 0
     assert main(["stress-test", str(out), "--samples", "64"]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def interrupted_run(tmp_path_factory) -> Path:
+    """The same tiny run interrupted by Ctrl-C after its second of 4 rounds: run.json, checkpoint.npz
+    and rounds.jsonl (copy it before changing it)."""
+    from mjx_robust.cli import parse_sets
+    from mjx_robust.runner import run_scenario
+
+    out = tmp_path_factory.mktemp("shared") / "interrupted"
+    sets = [a for a in TINY_RUN[TINY_RUN.index("--quiet") + 1 :] if a != "--set"]
+
+    def stop(k, total, hist):
+        if k == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(TINY_RUN[0], out, seed=int(TINY_RUN[2]), overrides=parse_sets(sets), on_round=stop)
+    assert {"checkpoint.npz", "run.json"} <= {p.name for p in out.iterdir()}  # and rounds.jsonl, the round log
+    return out

@@ -24,7 +24,7 @@ import pytest
 from conftest import TINY_RUN
 
 from mjx_robust import runfolder as io
-from mjx_robust.cli import main, parse_sets
+from mjx_robust.cli import main
 from mjx_robust.recording import entity_paths
 
 VOLATILE = {"wall_time_s", "main_wall_time_s", "resumed_at_round", "device"}
@@ -120,22 +120,6 @@ class Reference:
         self.bytes = {name: (finished / name).read_bytes() for name in RESULTS}
 
 
-def make_interrupted(dest: Path) -> Path:
-    """The tiny run interrupted by Ctrl-C after its second round (run.json, checkpoint.npz, rounds.jsonl)."""
-    from mjx_robust.runner import run_scenario
-
-    sets = [a for a in TINY_RUN[TINY_RUN.index("--quiet") + 1 :] if a != "--set"]
-
-    def stop(k, total, hist):
-        if k == 1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        run_scenario("toy-gaussian", dest, seed=int(TINY_RUN[2]), overrides=parse_sets(sets), on_round=stop)
-    assert sorted(p.name for p in dest.iterdir()) == sorted(INTERRUPTED_FILES)
-    return dest
-
-
 def judge(ref: Reference, state: str, folder: Path, file: str, command: str, rc, stdout: str, stderr: str) -> tuple[str, list[str]]:
     """(outcome for the table, problems: empty when the outcome is acceptable)."""
     problems = []
@@ -180,9 +164,8 @@ def judge(ref: Reference, state: str, folder: Path, file: str, command: str, rc,
     return "ok", problems + [f"{command} succeeded where it must not"]
 
 
-def fault_matrix(finished: Path, work: Path) -> list[dict]:
+def fault_matrix(finished: Path, interrupted: Path, work: Path) -> list[dict]:
     """Every (state, file, damage, command) case; rows with outcome and problems."""
-    interrupted = make_interrupted(work / "interrupted")
     rc, resume_stdout, _ = call(commands(shutil.copytree(finished, work / "ref"), "finished")["run --resume"])
     assert rc == 0
     ref = Reference(finished, interrupted, resume_stdout.replace(str(work / "ref"), "DIR"))
@@ -229,8 +212,8 @@ def markdown(rows: list[dict]) -> str:
     return head + body
 
 
-def test_every_damaged_file_gives_the_right_result_or_one_line_and_exit_2(finished_run, tmp_path):
-    rows = fault_matrix(finished_run, tmp_path)
+def test_every_damaged_file_gives_the_right_result_or_one_line_and_exit_2(finished_run, interrupted_run, tmp_path):
+    rows = fault_matrix(finished_run, interrupted_run, tmp_path)
     assert len(rows) == (len(FINISHED_FILES) * 4 + len(INTERRUPTED_FILES) * 3) * len(DAMAGES)
     bad = [r for r in rows if r["problems"]]
     print("\n" + markdown(rows))
