@@ -18,7 +18,9 @@ Layout of a run folder::
 
 Every file is written to a temporary name in the same folder, fsynced, renamed into
 place and the folder fsynced, so a crash leaves either the old file or the new one,
-never a torn one; a temporary left by a kill is removed by the next command that
+never a torn one (the per-round checkpoint and round log are fsynced at most once a
+second and after the last round: a killed process loses no finished round, a power
+loss at most the last second of them); a temporary left by a kill is removed by the next command that
 writes (:meth:`RunFolder.prepare`). Ctrl-C during a write is held until the file is
 in place. New files get ``0o666 & ~umask``. Every read error (missing, unreadable,
 truncated, damaged, wrong shapes) is a :class:`~mjx_robust.errors.RunDirError`
@@ -142,8 +144,9 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically and durably (see the module docstring)."""
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically and, unless ``durable=False``, durably: the file and then
+    its folder are fsynced (without, the rename still protects against a killed process, not a power loss)."""
     path = Path(path)
     ensure_folder(path.parent)
     with deferred_interrupt():
@@ -155,7 +158,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
                 fh.flush()
-                os.fsync(fh.fileno())
+                if durable:
+                    os.fsync(fh.fileno())
             os.chmod(tmp, file_mode())
             os.replace(tmp, path)
         except BaseException as exc:
@@ -164,7 +168,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             if isinstance(exc, OSError):
                 raise RunDirError(f"cannot write {path}: {_why(exc)}") from exc
             raise
-        fsync_dir(path.parent)
+        if durable:
+            fsync_dir(path.parent)
 
 
 def jsonable(value: Any) -> Any:
@@ -205,13 +210,13 @@ def read_json(path: str | os.PathLike) -> dict[str, Any]:
     return data
 
 
-def write_npz(path: str | os.PathLike, arrays: Mapping[str, Any]) -> None:
+def write_npz(path: str | os.PathLike, arrays: Mapping[str, Any], durable: bool = True) -> None:
     import io
 
     with deferred_interrupt():  # Ctrl-C while serialising waits too: the file in hand is written
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
-        atomic_write_bytes(path, buf.getvalue())
+        atomic_write_bytes(path, buf.getvalue(), durable=durable)
 
 
 def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -341,8 +346,10 @@ class RunFolder:
         return read_npz(self.history) if self.history.exists() else {}
 
     # -- checkpoints ---------------------------------------------------------------------
-    def write_checkpoint(self, state: Any, next_round: int, elapsed: float, history: Mapping[str, Any] | None = None) -> None:
-        """The engine state after round ``next_round - 1``.
+    def write_checkpoint(
+        self, state: Any, next_round: int, elapsed: float, history: Mapping[str, Any] | None = None, durable: bool = True
+    ) -> None:
+        """The engine state after round ``next_round - 1`` (``durable``: see :func:`atomic_write_bytes`).
 
         The history goes to the round log (:meth:`append_round`), one line per round;
         ``history`` here is only for callers that keep no log (it is stored whole).
@@ -352,10 +359,10 @@ class RunFolder:
         arrays["elapsed"] = np.asarray(elapsed)
         for name, values in (history or {}).items():
             arrays[f"history/{name}"] = np.asarray(values, dtype=np.float64)
-        write_npz(self.checkpoint, arrays)
+        write_npz(self.checkpoint, arrays, durable=durable)
 
-    def append_round(self, k: int, row: Mapping[str, float]) -> None:
-        """Append round ``k``'s history row to the round log (fsynced; Ctrl-C is held).
+    def append_round(self, k: int, row: Mapping[str, float], durable: bool = True) -> None:
+        """Append round ``k``'s history row to the round log (fsynced when ``durable``; Ctrl-C is held).
 
         Each line is ``{"k": k, "row": {...}, "crc": CRC-32 of the rest}``, so a torn or
         damaged line is recognised; floats are written exactly (NaN/Infinity as Python's
@@ -369,7 +376,8 @@ class RunFolder:
                 with open(self.rounds, "ab") as fh:
                     fh.write(line.encode())
                     fh.flush()
-                    os.fsync(fh.fileno())
+                    if durable:
+                        os.fsync(fh.fileno())
                 if new:
                     os.chmod(self.rounds, file_mode())
                     fsync_dir(self.path)

@@ -68,6 +68,7 @@ def device_info() -> dict[str, Any]:
     }
 
 
+CHECKPOINT_SYNC_S = 1.0  # the per-round checkpoint is fsynced when this long has passed since the last fsync
 SEED_RANGE = (-(2**63), 2**63 - 1)  # what jax.random.key takes
 
 
@@ -176,11 +177,18 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[Ru
     if sharding.is_writer():  # the log holds exactly the checkpoint's rounds (drops a torn or extra line)
         folder.reset_rounds([{name: history[name][i] for name in HISTORY_KEYS} for i in range(start_round)] if start_round else None)
 
+    last_sync = [time.perf_counter()]
+
     def checkpoint(k: int, new_state, hist: dict[str, list[float]]) -> None:
         arrays_state = sharding.to_host(new_state)  # a collective when processes share the state: all take part
         if sharding.is_writer():
-            folder.append_round(k, {name: hist[name][-1] for name in HISTORY_KEYS})
-            folder.write_checkpoint(arrays_state, k + 1, elapsed + time.perf_counter() - t_start)
+            now = time.perf_counter()
+            # a kill loses nothing either way (atomic renames); fsync, for a power loss, at most once a second
+            durable = now - last_sync[0] >= CHECKPOINT_SYNC_S or k + 1 == cfg.rounds
+            folder.append_round(k, {name: hist[name][-1] for name in HISTORY_KEYS}, durable=durable)
+            folder.write_checkpoint(arrays_state, k + 1, elapsed + now - t_start, durable=durable)
+            if durable:
+                last_sync[0] = time.perf_counter()
         if on_round is not None:
             on_round(k, cfg.rounds, hist)
 

@@ -118,6 +118,12 @@ def test_resume_starts_a_fresh_run_and_reports_a_finished_one(tmp_path, capsys):
     first = io.read_json(out / "summary.json")
     assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", "--resume", *SMOKE]) == 0
     assert io.read_json(out / "summary.json") == first  # not rerun, not rewritten
+    # only the same run is reported: another seed or method is refused, not answered with this one
+    capsys.readouterr()
+    for other in (["--seed", "1"], ["--method", "rmh"]):
+        assert main(["run", "toy-gaussian", "--out", str(out), "--quiet", "--resume", *SMOKE, *other]) == 2
+        assert "it was started with" in capsys.readouterr().err
+    assert io.read_json(out / "summary.json") == first
 
 
 class _nullcontext:
@@ -227,7 +233,8 @@ def test_stress_test_counts_nonfinite_costs_as_failures():
         failure_level=5.0,
     )
     rep = stress_test(problem, jnp.zeros(1), jax.random.key(0), n=4000, batch=1000)
-    assert rep["nonfinite"] > 400  # P(y > 1) = 0.159
+    p = 1 - 0.8413447460685429  # P(y > 1)
+    assert abs(rep["nonfinite"] - 4000 * p) < 5 * np.sqrt(4000 * p * (1 - p))  # 635 +- 5 x 23
     assert rep["failure_rate"] == pytest.approx(rep["nonfinite"] / 4000)
     assert rep["observed"]["max"] == float("inf")
 

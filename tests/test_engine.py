@@ -94,15 +94,24 @@ def test_dr_never_updates_failures_and_gd_has_no_noise():
 
 
 def test_best_design_is_argmax_of_tempered_posterior():
-    sc = mr.scenarios.load("toy-gaussian", rounds=2, substeps=2, n_designs=6, n_failures=4, test_samples=8)
+    # tempering on, so the round's lambda is neither 0 nor 1: the best design must be the argmax of the
+    # engine's own repair posterior at that lambda, against the failures the round repaired against
+    sc = mr.scenarios.load("toy-gaussian", rounds=3, substeps=2, n_designs=8, n_failures=4, tempering=3.0, test_samples=8)
     eng = Engine(sc.problem, sc.config)
     key = jax.random.key(6)
     state = eng.init(key)
-    state, _ = eng.step(state, key, 0, eng.test_set(key))
-    # recompute the repair posterior of the updated designs against the failures used for repair
-    eng2_state = eng.init(key)
-    ld = jax.vmap(eng.repair_logdensity(eng2_state.failures, 1.0))(state.designs)
-    assert int(state.best_index) == int(jnp.argmax(ld))
+    test = eng.test_set(key)
+    state, _ = eng.step(state, key, 0, test)
+    failures_before = state.failures
+    state, row = eng.step(state, key, 1, test)
+    lam = float(eng.lambdas[1])
+    assert 0.0 < lam < 1.0 and row["lambda"] == pytest.approx(lam)
+    ld = np.asarray(jax.vmap(eng.repair_logdensity(failures_before, lam))(state.designs))
+    assert len(np.unique(ld)) == len(ld)  # no ties: the argmax is one chain
+    assert int(state.best_index) == int(np.argmax(ld)) == int(row["best_index"])
+    # against the failures after the round or at lambda = 1 the answer could differ: it is the posterior that was asked
+    res = eng.run(key)
+    np.testing.assert_array_equal(np.asarray(res.design), np.asarray(res.designs)[int(res.state.best_index)])
 
 
 def test_best_design_is_kept_when_no_design_chain_is_finite():
@@ -160,7 +169,8 @@ def test_step_size_adaptation_moves_toward_target_and_is_off_by_default():
     adapted = mr.predict_and_repair(sc.problem, jax.random.key(8), sc.config, adapt_step_size=True)
     acc = adapted.history["failure_accept"]
     assert acc[0] < 0.3  # tau = 3 is far too large for MALA here
-    assert abs(acc[-3:].mean() - 0.57) < 0.15
+    target = sc.config.target_accept_mala
+    assert abs(acc[-3:].mean() - target) < 0.15, (acc[-3:], target)
     assert adapted.history["step_size_failure"][-1] < 1.5  # shrank from 3
 
 

@@ -195,3 +195,141 @@ def test_pytree_positions():
     n = CHAINS // 4
     assert abs(float(out["b"].mean()) - 1.0) < Z / np.sqrt(n * 4)
     assert out["w"].shape == (n, 3, 2)
+
+
+# -- targets where an unadjusted (always-accept) MALA is measurably biased ---------------------------------
+#
+# These chains start at exact draws from the target and run a few hundred steps: a correct kernel
+# leaves the target invariant, so the end points are still exact draws (a test of stationarity, the
+# property the Metropolis correction provides); an unadjusted Langevin chain relaxes within a few
+# steps, in the stiff directions, to its own biased stationary law. The checks are in whitened
+# coordinates, where every entry of the covariance is checked against the identity.
+
+
+def ula(logdensity_fn, step_size, grad_clip=None):
+    """A deliberately broken MALA: the same Langevin proposal on the same sanitised density, always
+    accepted (no Metropolis-Hastings correction). It must fail the tests below."""
+    target = samplers.sanitize(logdensity_fn, grad_clip)
+
+    def init(position):
+        value, grad = jax.value_and_grad(target)(position)
+        return samplers.SamplerState(position, value, grad)
+
+    def step(key, state):
+        noise = jax.random.normal(key, state.position.shape, state.position.dtype)
+        new = state.position + step_size * state.logdensity_grad + jnp.sqrt(2.0 * step_size) * noise
+        value, grad = jax.value_and_grad(target)(new)
+        one = jnp.ones((), jnp.float32)
+        return samplers.SamplerState(new, value, grad), samplers.SamplerInfo(one, jnp.ones((), bool), samplers.global_norm(grad))
+
+    return samplers.Sampler(init, step)
+
+
+def badly_scaled_gaussian(d=50, cond=100.0, seed=0):
+    """A dense covariance (random rotation) with eigenvalues log-spaced over [1/cond, 1]."""
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    eig = np.geomspace(1.0 / cond, 1.0, d)
+    cov = (q * eig) @ q.T
+    mean = rng.uniform(-1, 1, d)
+    return mean, cov, eig
+
+
+def whitened_check(x, mean, cov):
+    """check_mean_cov of L^{-1}(x - mean) against N(0, I): the full dense covariance, every entry."""
+    chol = np.linalg.cholesky(cov)
+    z = np.linalg.solve(chol, (np.asarray(x, np.float64) - mean).T).T
+    check_mean_cov(z, np.zeros(len(mean)), np.eye(len(mean)))
+
+
+STEPS_50D, TAU_50D, CHAINS_50D = 200, 0.004, 2000  # tau * (largest precision 100) = 0.4
+
+
+def _run_50d(kernel):
+    mean, cov, _ = badly_scaled_gaussian()
+    init = jax.random.multivariate_normal(jax.random.key(20), jnp.asarray(mean, jnp.float32), jnp.asarray(cov, jnp.float32), (CHAINS_50D,))
+    x, acc = run_chains(kernel, gaussian_logdensity(mean, cov), init, jax.random.key(21), STEPS_50D, TAU_50D)
+    return x, acc, mean, cov
+
+
+def test_dense_badly_scaled_gaussian_50d_condition_100():
+    mean, cov, eig = badly_scaled_gaussian()
+    assert eig.max() / eig.min() >= 100 and np.abs(cov - np.diag(np.diag(cov))).max() > 0.1  # dense, badly scaled
+    x, acc, mean, cov = _run_50d(samplers.mala)
+    assert 0.3 < float(acc.mean()) < 0.95
+    whitened_check(x, mean, cov)
+    # the covariance itself, entry by entry, in the original coordinates too
+    check_mean_cov(x, mean, cov)
+
+
+def test_unadjusted_mala_fails_the_badly_scaled_gaussian():
+    # ULA's stationary variance along an eigen-direction of precision p is 1 / (p (1 - tau p / 2)):
+    # 1.25x the target's in the stiffest one at tau p = 0.4, about 8 standard errors at 2,000 chains
+    x, _, mean, cov = _run_50d(ula)
+    with pytest.raises(AssertionError, match="covariance off"):
+        whitened_check(x, mean, cov)
+
+
+BANANA_B, BANANA_SD = 1.0, 0.5
+
+
+def banana_logdensity(x):
+    """x0 ~ N(0, 1), x1 | x0 ~ N(b (x0^2 - 1), sd^2): curvature grows as 16 x0^2 in the tails."""
+    return -0.5 * x[0] ** 2 - 0.5 * ((x[1] - BANANA_B * (x[0] ** 2 - 1.0)) / BANANA_SD) ** 2
+
+
+def banana_unwarp(x):
+    """(x0, (x1 - b (x0^2 - 1)) / sd): exactly N(0, I) under the target."""
+    x = np.asarray(x, np.float64)
+    return np.stack([x[:, 0], (x[:, 1] - BANANA_B * (x[:, 0] ** 2 - 1.0)) / BANANA_SD], axis=1)
+
+
+def _run_banana(kernel, step=0.05, steps=300):
+    k0, k1 = jax.random.split(jax.random.key(22))
+    x0 = jax.random.normal(k0, (CHAINS,))
+    x1 = BANANA_B * (x0**2 - 1.0) + BANANA_SD * jax.random.normal(k1, (CHAINS,))
+    x, acc = run_chains(kernel, banana_logdensity, jnp.stack([x0, x1], 1), jax.random.key(23), steps, step)
+    return banana_unwarp(x), acc
+
+
+def check_banana(u):
+    check_mean_cov(u, np.zeros(2), np.eye(2))
+    for i in range(2):
+        p = stats.kstest(u[:, i], "norm").pvalue
+        assert p > 1e-4, f"banana coordinate {i}: KS p = {p:.2e}"
+
+
+@pytest.mark.parametrize("kernel,step", [(samplers.mala, 0.05), (samplers.rmh, 0.05)])
+def test_banana(kernel, step):
+    u, acc = _run_banana(kernel, step)
+    assert 0.3 < float(acc.mean()) < 0.99
+    check_banana(u)
+
+
+def test_unadjusted_mala_fails_the_banana():
+    u, _ = _run_banana(ula)
+    with pytest.raises(AssertionError):
+        check_banana(u)
+
+
+def nan_gradient_logdensity(x):
+    """A standard normal whose value is finite everywhere but whose gradient is NaN for x0 < -1 (the
+    unselected ``where`` branch takes a square root of a negative number)."""
+    safe = jnp.where(x[0] < -1.0, 0.0, 0.0 * jnp.sqrt(x[0] + 1.0))
+    return -0.5 * jnp.sum(x**2) + safe
+
+
+def test_finite_logdensity_with_nan_gradient_keeps_mala_exact():
+    probe = jnp.array([-2.0, 0.3])
+    assert np.isfinite(float(nan_gradient_logdensity(probe)))
+    assert np.isnan(np.asarray(jax.grad(nan_gradient_logdensity)(probe))).any()  # the premise: a NaN gradient
+    init = jax.random.normal(jax.random.key(24), (CHAINS, 2)) * 2.0
+    x, acc = run_chains(samplers.mala, nan_gradient_logdensity, init, jax.random.key(25), 200, 0.3)
+    x = np.asarray(x, np.float64)
+    assert np.all(np.isfinite(x)) and np.all(np.isfinite(np.asarray(acc)))
+    # the repaired (zero) drift is used both ways in the correction: still exactly N(0, I), also where x0 < -1
+    check_mean_cov(x, np.zeros(2), np.eye(2))
+    assert stats.kstest(x[:, 0], "norm").pvalue > 1e-4
+    left = float(np.mean(x[:, 0] < -1.0))
+    p = stats.norm.cdf(-1.0)
+    assert abs(left - p) < Z * np.sqrt(p * (1 - p) / CHAINS)
