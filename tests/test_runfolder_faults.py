@@ -231,7 +231,9 @@ def write_table(rows: list[dict], folder: Path) -> None:
         "(an interrupted run resumed equals the uninterrupted one). `exit 2: ...`: the one line on stderr (DIR = the run folder). "
         "In every case the finished run's `run.json`, `summary.json`, `history.npz` and `populations.npz` are byte-identical "
         "afterwards unless they were the damaged file.\n\n"
-        f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) + "; no traceback, no exit 0 with a different result.\n"
+        f"{len(rows)} cases: "
+        + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+        + "; no traceback, no exit 0 with a different result.\n"
         f"Python {platform.python_version()} on {sys.platform}.\n\n"
     )
     folder.mkdir(parents=True, exist_ok=True)
