@@ -56,3 +56,29 @@ def interrupted_run(tmp_path_factory) -> Path:
         run_scenario(TINY_RUN[0], out, seed=int(TINY_RUN[2]), overrides=parse_sets(sets), on_round=stop)
     assert {"checkpoint.npz", "run.json"} <= {p.name for p in out.iterdir()}  # and rounds.jsonl, the round log
     return out
+
+
+@pytest.fixture(scope="module")
+def xla_cache(tmp_path_factory):
+    """A persistent XLA compilation cache in a temporary folder, for one module: tests that run the
+    same tiny scenario through the CLI many times compile each program once. Restored afterwards."""
+    import jax
+
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs", "jax_persistent_cache_min_entry_size_bytes")
+    before = {name: getattr(jax.config, name) for name in names}
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla_cache")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    _reset_compilation_cache()  # JAX decides once per process whether the cache is used: ask again
+    yield
+    for name, value in before.items():
+        jax.config.update(name, value)
+    _reset_compilation_cache()
+
+
+def _reset_compilation_cache() -> None:
+    try:
+        from jax._src import compilation_cache
+    except ImportError:  # pragma: no cover - a JAX without it: the tests only run slower
+        return
+    getattr(compilation_cache, "reset_cache", lambda: None)()

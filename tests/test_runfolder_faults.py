@@ -36,20 +36,7 @@ RESULTS = ("run.json", "summary.json", "history.npz", "populations.npz")  # what
 AS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
 
-@pytest.fixture(autouse=True)
-def compile_once(tmp_path_factory):
-    """The ~100 commands rebuild the same few XLA programs: a persistent compilation cache (in a
-    temporary folder, for this module only) compiles each once."""
-    import jax
-
-    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs", "jax_persistent_cache_min_entry_size_bytes")
-    before = {name: getattr(jax.config, name) for name in names}
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    yield
-    for name, value in before.items():
-        jax.config.update(name, value)
+pytestmark = pytest.mark.usefixtures("xla_cache")  # ~130 commands rebuild the same few XLA programs
 
 
 def commands(folder: Path, state: str) -> dict[str, list[str]]:
