@@ -5,6 +5,7 @@
     mjx-robust stress-test DIR [--samples N]
     mjx-robust validate DIR --backend cpu --samples N
     mjx-robust record DIR
+    mjx-robust estimate DIR --method mc|is|smc|subset [--budget N] [--set option=value ...]
     mjx-robust matrix SCENARIO --methods mala,rmh,gd,dr --seeds 0,1,2,3 [--runs runs] [--jobs N]
     mjx-robust plot DIR... --out PNG [--histograms PNG]
     mjx-robust report DIR... --out REPORT.md
@@ -118,7 +119,9 @@ def _cmd_run(args) -> int:
 def _cmd_stress(args) -> int:
     from mjx_robust.runner import stress_test_run
 
-    report = stress_test_run(args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices, before=not args.no_before)
+    report = stress_test_run(
+        args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices, before=not args.no_before, modes=not args.no_modes
+    )
     obs = report["observed"]
     line = f"stress test ({report['samples']} samples): observed q50 {obs['q50']:.4g} q99 {obs['q99']:.4g} max {obs['max']:.4g}"
     if "predicted" in report:
@@ -128,7 +131,37 @@ def _cmd_stress(args) -> int:
         line += f"; failure rate {report['failure_rate']:.4g} [{lo:.4g}, {hi:.4g}]"
         if "failure_rate" in report.get("before_repair", {}):
             line += f" (before repair {report['before_repair']['failure_rate']:.4g})"
+    fm = report.get("failure_modes", {})
+    if fm.get("available") and fm.get("failures"):
+        line += f"; failures by mode {fm['generic']['counts']} (+{fm['generic']['unmatched']} unlike any mode)"
     print(line)
+    return 0
+
+
+def _cmd_estimate(args) -> int:
+    from mjx_robust.runner import estimate_run
+
+    report = estimate_run(
+        args.run_dir,
+        method=args.method,
+        budget=args.budget,
+        seed=args.seed,
+        devices=args.devices,
+        options=parse_sets(args.set or []),
+        modes=not args.no_modes,
+        record=not args.no_record,
+    )
+    lo, hi = report["interval"]
+    line = (
+        f"{report['method']} estimate of P(failure): {report['p']:.4g} [{lo:.4g}, {hi:.4g}] "
+        f"({report['simulator_calls']} simulator calls, ESS {report['ess']:.4g}, {report['wall_time_s']:.1f} s)"
+    )
+    modes = report.get("modes") or report.get("predicted_modes")
+    if modes:
+        line += f"; {modes['generic']['count']} generic mode(s)"
+        if "signature" in modes:
+            line += f", {modes['signature']['count']} signature(s)"
+    print(line + f" -> {args.run_dir}/estimate.json")
     return 0
 
 
@@ -275,12 +308,24 @@ def build_parser() -> argparse.ArgumentParser:
     p_st.add_argument("--batch", type=int, default=None, help="samples per compiled batch")
     p_st.add_argument("--devices", default="all", help="'all' (default) or a number of devices to split the samples over")
     p_st.add_argument("--no-before", action="store_true", help="do not also test the initial design (before repair) on the same samples")
+    p_st.add_argument("--no-modes", action="store_true", help="do not sort the observed failures into failure modes (a second pass)")
     _add_distributed(p_st)
     p_st.set_defaults(func=_cmd_stress)
 
     p_rec = sub.add_parser("record", help="(re)write the rerun recording of a finished run (e.g. one run with --no-record)")
     p_rec.add_argument("run_dir")
     p_rec.set_defaults(func=_cmd_record)
+
+    p_est = sub.add_parser("estimate", help="failure probability of a finished run's design, with its interval, and its failure modes")
+    p_est.add_argument("run_dir")
+    p_est.add_argument("--method", default="smc", help="mc, is, smc (default) or subset")
+    p_est.add_argument("--budget", type=int, default=100_000, help="simulator calls at most (default 100000)")
+    p_est.add_argument("--seed", type=int, default=None, help="default: the run's seed")
+    p_est.add_argument("--set", action="append", metavar="OPTION=VALUE", help="an option of the method, e.g. particles=2000 (repeatable)")
+    p_est.add_argument("--devices", default="all", help="'all' (default) or a number of devices to shard the particles over")
+    p_est.add_argument("--no-modes", action="store_true", help="skip the failure modes")
+    p_est.add_argument("--no-record", action="store_true", help="skip modes.rrd (one representative failure per mode)")
+    p_est.set_defaults(func=_cmd_estimate)
 
     p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
     p_val.add_argument("run_dir")

@@ -28,7 +28,19 @@ from mjx_robust.runfolder import RunFolder
 from mjx_robust.scenarios import Artifacts, Scenario, import_plugins, load
 from mjx_robust.stress import stress_test
 
-__all__ = ["run_scenario", "stress_test_run", "validate_run", "record_run", "load_run", "versions", "device_info", "RunFolder"]
+__all__ = [
+    "run_scenario",
+    "stress_test_run",
+    "validate_run",
+    "record_run",
+    "estimate_run",
+    "failure_modes_report",
+    "observed_failure_modes",
+    "load_run",
+    "versions",
+    "device_info",
+    "RunFolder",
+]
 
 STRESS_KEY_SALT = 0x57E55  # the stress test's samples come from fold_in(key(seed), salt)
 BEFORE_KEY_SALT = 0xBEF0  # the "before repair" prediction's key
@@ -283,10 +295,13 @@ def stress_test_run(
     seed: int | None = None,
     devices: str | int = "all",
     before: bool = True,
+    modes: bool = True,
 ) -> dict[str, Any]:
     """Stress-test the design of a finished run; writes and returns ``stress_test.json``.
 
     With ``before`` the initial design (before repair) is tested on the same samples too.
+    With ``modes`` each observed failure is assigned to a failure mode
+    (:func:`observed_failure_modes`, ``failure_modes``; a second pass over the samples).
     """
     summary, scenario, folder = load_run(path)
     cfg = scenario.config
@@ -319,6 +334,10 @@ def stress_test_run(
             "device": {**device_info(), "devices_used": count},
         }
     )
+    if modes and problem.defines_failure:
+        t1 = time.perf_counter()
+        report["failure_modes"] = observed_failure_modes(scenario, folder, design, key, n, batch or cfg.stress_batch, spec)
+        report["failure_modes"]["wall_time_s"] = time.perf_counter() - t1
     if sharding.is_writer():
         io.write_json(folder.stress, report)
     return io.jsonable(report)
@@ -354,4 +373,311 @@ def record_run(path: str | os.PathLike) -> Path:
     summary, scenario, folder = load_run(path)
     if sharding.is_writer():
         _write_recording(folder, scenario, folder.artifacts(scenario.problem))
+        _rewrite_modes_recording(folder, scenario)
     return folder.recording
+
+
+# --- failure probability and failure modes of a finished run (mjx-robust estimate) ----------------
+
+ESTIMATE_KEY_SALT = 0xE57  # the estimate's key: fold_in(key(seed), salt)
+ESTIMATE_SAMPLES = "estimate_failures.npz"  # the estimator's failure samples, their weights and modes
+MODES_RECORDING = "modes.rrd"  # one representative failure per mode, drawn by the scenario's recorder
+DEFAULT_ESTIMATE_BUDGET = 100_000
+
+
+def parse_estimate_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """``--set key=value`` estimator options: integers, floats, ``none`` and strings."""
+    out: dict[str, Any] = {}
+    for key, value in options.items():
+        if not isinstance(value, str):
+            out[key] = value
+            continue
+        text = value.strip()
+        if text.lower() in ("none", "null"):
+            out[key] = None
+            continue
+        for kind in (int, float):
+            try:
+                out[key] = kind(text)
+                break
+            except ValueError:
+                continue
+        else:
+            out[key] = text
+    return out
+
+
+def _signature_fn(scenario: Scenario):
+    """The scenario's failure signature ``(x, y, outputs) -> label``, or None (ScenarioSpec.signature)."""
+    make = getattr(scenario.spec, "signature", None)
+    return None if make is None else make(scenario)
+
+
+def failure_modes_report(scenario: Scenario, design, samples, *, costs=None, weights=None, groups=None, seed: int = 0):
+    """Failure modes of failure samples ``y`` (leading axis): the generic mixture on the
+    prior's standard coordinates and, where the scenario has one, its signature.
+
+    Returns ``(report, generic Modes, signature Modes or None)``; the report is JSON-ready.
+    """
+    from mjx_robust.modes import find_modes
+
+    problem = scenario.problem
+    n = int(np.shape(jax.tree.leaves(samples)[0])[0])
+    if n == 0:
+        raise ConfigError("modes: no failure samples to group")
+    generic = find_modes(samples, prior=problem.failure_prior, costs=costs, weights=weights, groups=groups, seed=seed, k_max=min(8, n))
+    report: dict[str, Any] = {"samples": n, "generic": generic.to_dict()}
+    sig_fn, by_signature = _signature_fn(scenario), None
+    if sig_fn is not None:
+        by_signature = find_modes(
+            samples,
+            prior=problem.failure_prior,
+            costs=costs,
+            weights=weights,
+            groups=groups,
+            seed=seed,
+            signature=sig_fn,
+            problem=problem,
+            design=design,
+        )
+        report["signature"] = {**by_signature.to_dict(), "meaning": getattr(scenario.spec.signature, "__doc__", None)}
+    return report, generic, by_signature
+
+
+def _failing(problem, design, samples):
+    """The samples that fail for ``design`` (and their costs)."""
+    failed_of = jax.jit(jax.vmap(lambda y: problem.evaluate(design, y), in_axes=0))
+    costs, failed = failed_of(samples)
+    mask = np.asarray(failed, dtype=bool)
+    idx = np.flatnonzero(mask)
+    return jax.tree.map(lambda leaf: np.asarray(leaf)[idx], samples), np.asarray(costs, dtype=np.float64)[idx]
+
+
+def _write_modes_recording(folder: RunFolder, scenario: Scenario, artifacts: Artifacts, modes_report: Mapping[str, Any], reps) -> Path:
+    """``modes.rrd``: the scenario's drawing with one representative failure per mode as its
+    failures (before: the initial design against them; after: the repaired design), and a
+    table of the modes (share, standard error, cost) under ``modes/table``."""
+    import rerun as rr
+
+    from mjx_robust.recording import recording
+
+    path = folder.path / MODES_RECORDING
+    lines = ["| mode | share | s.e. | samples | cost of representative |", "|---|---|---|---|---|"]
+    for i, m in enumerate(modes_report["modes"]):
+        lines.append(f"| {i} ({m['label']}) | {m['share']:.3f} | {m['share_se']:.3f} | {m['count']} | {m['cost']:.4g} |")
+    with recording(path, application_id="mjx_robust"):
+        rr.log("modes/table", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+        if scenario.spec.record is not None:
+            scenario.record(
+                Artifacts(
+                    initial_design=artifacts.initial_design,
+                    before_failures=reps,
+                    design=artifacts.design,
+                    failures=reps,
+                    history=artifacts.history,
+                )
+            )
+    return path
+
+
+def _representatives(modes) -> Any:
+    reps = [m.representative for m in modes.modes]
+    return jax.tree.map(lambda *leaves: np.stack([np.asarray(v) for v in leaves]), *reps)
+
+
+def estimate_run(
+    path: str | os.PathLike,
+    *,
+    method: str = "smc",
+    budget: int = DEFAULT_ESTIMATE_BUDGET,
+    seed: int | None = None,
+    devices: str | int = "all",
+    options: Mapping[str, Any] | None = None,
+    modes: bool = True,
+    record: bool = True,
+) -> dict[str, Any]:
+    """The failure probability of a finished run's repaired design, with its interval
+    (:func:`mjx_robust.estimate.estimate`), and the failure modes; writes ``estimate.json``,
+    the estimator's failure samples (``estimate_failures.npz``) and, with ``record``,
+    ``modes.rrd`` (one representative per mode).
+
+    ``is`` builds its proposal from the run's predicted failures (the final failure chains
+    that fail for the repaired design; all chains when none does). ``options`` are the
+    method's (``mjx_robust.estimate.estimate``; strings are parsed). The modes are those of
+    the estimator's failure samples (weighted, with their ancestor groups) and, apart, of
+    the run's predicted failures.
+    """
+    from mjx_robust.estimate import METHODS, estimate
+
+    if method not in METHODS:
+        raise ConfigError(f"unknown estimation method {method!r}; choose one of {', '.join(METHODS)}")
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget <= 0:
+        raise ConfigError(f"--budget must be a positive number of simulator calls; got {budget!r}")
+    unfinished = RunFolder(path)
+    if unfinished.path.is_dir() and not unfinished.is_finished():
+        hint = " (it holds an unfinished run: finish it with mjx-robust run --resume)" if unfinished.request.exists() else ""
+        raise RunDirError(f"{unfinished.path} is not a finished run: no summary.json{hint}")
+    summary, scenario, folder = load_run(path)
+    problem = scenario.problem
+    if not problem.defines_failure:
+        raise ConfigError(f"scenario {scenario.name} defines no failure; there is no failure probability to estimate")
+    opts = parse_estimate_options(options or {})
+    artifacts = folder.artifacts(problem)
+    design = artifacts.design
+    seed = int(summary["seed"]) if seed is None else int(seed)
+    key = jax.random.fold_in(jax.random.key(seed), ESTIMATE_KEY_SALT)
+    predicted, predicted_costs = _failing(problem, design, artifacts.failures)
+    n_predicted = int(predicted_costs.size)
+    proposal = None
+    if method == "is":
+        proposal = predicted if n_predicted > 0 else artifacts.failures
+    count = sharding.resolve_device_count(devices, ())
+    mesh = sharding.make_mesh(count)
+    spec = sharding.chain_sharding(mesh) if mesh is not None else None
+    t0 = time.perf_counter()
+    est = estimate(problem, design, key, method, int(budget), predicted_failures=proposal, sharding=spec, **opts)
+    report: dict[str, Any] = {
+        "scenario": summary["scenario"],
+        "run_method": summary["method"],
+        "run_seed": int(summary["seed"]),
+        "estimate_seed": seed,
+        "failure": scenario.spec.failure,
+        **est.to_dict(samples=False),
+        "options": opts,
+        "is_proposal": None
+        if method != "is"
+        else {"source": "predicted failures" if n_predicted else "all failure chains (none fails)", "count": _count(proposal)},
+        "predicted_failures": {"chains": int(np.shape(jax.tree.leaves(artifacts.failures)[0])[0]), "failing": n_predicted},
+        "device": {**device_info(), "devices_used": count},
+    }
+    arrays: dict[str, Any] = {}
+    reps = None
+    if est.n_failures > 0:
+        arrays.update(io.flatten_trees({"failures": est.failures}))
+        arrays.update({"failure_costs": est.failure_costs, "failure_weights": est.failure_weights})
+        if est.failure_groups is not None:
+            arrays["failure_groups"] = np.asarray(est.failure_groups)
+    if modes:
+        if est.n_failures > 0:
+            rep, generic, by_sig = failure_modes_report(
+                scenario, design, est.failures, costs=est.failure_costs, weights=est.failure_weights, groups=est.failure_groups, seed=seed
+            )
+            report["modes"] = {"source": f"{method} failure samples", **rep}
+            arrays["mode_labels"] = generic.labels
+            if by_sig is not None:
+                arrays["signature_labels"] = by_sig.labels
+            shown = by_sig if by_sig is not None else generic
+            reps = (_representatives(shown), report["modes"]["signature" if by_sig is not None else "generic"])
+        if n_predicted > 0:
+            rep, generic, by_sig = failure_modes_report(scenario, design, predicted, costs=predicted_costs, seed=seed)
+            report["predicted_modes"] = {"source": "run's predicted failures", **rep}
+            if reps is None:
+                shown = by_sig if by_sig is not None else generic
+                reps = (_representatives(shown), report["predicted_modes"]["signature" if by_sig is not None else "generic"])
+    report["wall_time_s"] = time.perf_counter() - t0
+    if sharding.is_writer():
+        if arrays:
+            io.write_npz(folder.path / ESTIMATE_SAMPLES, arrays)
+        elif (folder.path / ESTIMATE_SAMPLES).exists():
+            (folder.path / ESTIMATE_SAMPLES).unlink()  # an earlier estimate's samples would not match this one
+        if record and reps is not None:
+            report["modes_recording"] = str(_write_modes_recording(folder, scenario, artifacts, reps[1], reps[0]).name)
+        io.write_json(folder.estimate, report)
+    return io.jsonable(report)
+
+
+def _count(samples) -> int:
+    return 0 if samples is None else int(np.shape(jax.tree.leaves(samples)[0])[0])
+
+
+ASSIGNMENTS_SHOWN = 10_000  # observed failures listed one by one in stress_test.json (the counts cover all)
+
+
+def _reference_modes(scenario: Scenario, folder: RunFolder, design, artifacts):
+    """The modes the stress test sorts its failures into: those of the folder's estimate
+    (``mjx-robust estimate``) when there is one, else of the run's predicted failures."""
+    problem = scenario.problem
+    stored = folder.path / ESTIMATE_SAMPLES
+    if stored.exists() and folder.estimate.exists():
+        est = io.read_json(folder.estimate)
+        arrays = io.read_npz(stored)
+        if "failure_costs" in arrays and arrays["failure_costs"].size:
+            samples = io.unflatten_tree(arrays, "failures", problem.failure_shape())
+            _, generic, by_sig = failure_modes_report(
+                scenario,
+                design,
+                samples,
+                costs=arrays["failure_costs"],
+                weights=arrays["failure_weights"],
+                groups=arrays.get("failure_groups"),
+                seed=int(est.get("estimate_seed", 0)),
+            )
+            return f"estimate.json ({est.get('method')} failure samples)", generic, by_sig
+    predicted, costs = _failing(problem, design, artifacts.failures)
+    if costs.size == 0:
+        return None, None, None
+    _, generic, by_sig = failure_modes_report(scenario, design, predicted, costs=costs)
+    return "the run's predicted failures", generic, by_sig
+
+
+def _mode_counts(modes, assigned: np.ndarray) -> dict[str, Any]:
+    counts = [int(np.sum(assigned == j)) for j in range(modes.count)]
+    total = max(int(assigned.size), 1)
+    return {
+        "method": modes.method,
+        "labels": [io.jsonable(m.to_dict()["label"]) for m in modes.modes],
+        "predicted_shares": [m.share for m in modes.modes],
+        "counts": counts,
+        "observed_shares": [c / total for c in counts],
+        "unmatched": int(np.sum(assigned < 0)),
+    }
+
+
+def observed_failure_modes(scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec=None) -> dict[str, Any]:
+    """Which failure mode each failure observed by the stress test falls in.
+
+    The stress test's samples are ``failure_prior.sample(fold_in(key, i))``
+    (:mod:`mjx_robust.stress`); the failing ones are drawn again from their indices and
+    checked to fail, then assigned to the reference modes (:func:`_reference_modes`):
+    by the generic mixture (``-1``, unmatched: unlike every mode) and, where the scenario
+    has one, by signature (``-1``: a signature no predicted mode has).
+    """
+    from mjx_robust.stress import stress_costs
+
+    problem = scenario.problem
+    artifacts = folder.artifacts(problem)
+    source, generic, by_sig = _reference_modes(scenario, folder, design, artifacts)
+    if generic is None:
+        return {"available": False, "why": "no predicted failure fails for this design and there is no estimate with failure samples"}
+    _, failed = stress_costs(problem, design, key, n, batch, spec)
+    idx = np.flatnonzero(failed)
+    out: dict[str, Any] = {"available": True, "source": source, "failures": int(idx.size)}
+    if idx.size == 0:
+        return out
+    draw = jax.jit(jax.vmap(lambda i: problem.failure_prior.sample(jax.random.fold_in(key, i))))
+    ys = draw(jnp.asarray(idx, dtype=jnp.uint32))
+    _, again = jax.jit(jax.vmap(lambda y: problem.evaluate(design, y)))(ys)
+    if not bool(np.all(np.asarray(again))):
+        return {"available": False, "why": "the stress test's samples could not be drawn again from their indices"}
+    gen = generic.assign(ys)
+    out["generic"] = _mode_counts(generic, gen)
+    shown = idx[:ASSIGNMENTS_SHOWN]
+    out["assignments"] = {"index": shown.tolist(), "generic": gen[: shown.size].tolist()}
+    if by_sig is not None:
+        sig = by_sig.assign(ys)
+        out["signature"] = _mode_counts(by_sig, sig)
+        out["assignments"]["signature"] = sig[: shown.size].tolist()
+    return out
+
+
+def _rewrite_modes_recording(folder: RunFolder, scenario: Scenario) -> Path | None:
+    """``modes.rrd`` again from the folder's estimate (``mjx-robust record``), if it has one."""
+    if not folder.estimate.exists():
+        return None
+    problem = scenario.problem
+    artifacts = folder.artifacts(problem)
+    source, generic, by_sig = _reference_modes(scenario, folder, artifacts.design, artifacts)
+    if generic is None:
+        return None
+    shown = by_sig if by_sig is not None else generic
+    return _write_modes_recording(folder, scenario, artifacts, shown.to_dict(), _representatives(shown))

@@ -154,6 +154,10 @@ class ScenarioSpec:
         replays the initial and repaired designs on another simulator back end.
       smoke: overrides (parameters and run keys) giving a tiny version that compiles
         and runs in seconds on 2 CPU cores (contract and CLI tests).
+      signature: optional ``scenario -> ((x, y, outputs) -> label)``: a discrete label
+        of a failure (a small jittable integer array, e.g. which hiders escape, which
+        lines are out); each distinct label is a failure mode (:mod:`mjx_robust.modes`).
+        Its docstring says what the label means (``estimate.json``).
     """
 
     name: str
@@ -166,6 +170,7 @@ class ScenarioSpec:
     record: Callable[[Scenario, Artifacts], None] | None = None
     validate: Callable[..., dict] | None = None
     smoke: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    signature: Callable[[Scenario], Callable] | None = None
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):

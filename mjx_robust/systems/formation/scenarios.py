@@ -83,6 +83,17 @@ def make_problem(env: FormationEnv):
     )
 
 
+def _signature(scenario):
+    """Which communication links are out: 1 for a pair of drones whose link state is < 0 (strength below half)."""
+    del scenario
+
+    def label(x, y, outputs):
+        del x, outputs
+        return (y["links"] < 0).astype("int32")
+
+    return label
+
+
 def _record(scenario, artifacts) -> None:
     from mjx_robust.systems.formation.record import record
 
@@ -99,6 +110,7 @@ def _spec(name: str, **params) -> ScenarioSpec:
         run=dict(RUN),
         record=_record,
         smoke=dict(SMOKE),
+        signature=_signature,
     )
 
 

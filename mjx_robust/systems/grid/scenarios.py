@@ -128,6 +128,17 @@ def _record(scenario, artifacts) -> None:
     record(scenario, artifacts)
 
 
+def _signature(scenario):
+    """Which lines are out: 1 for a line whose state y_l < 0 (admittance below half its nominal)."""
+    del scenario
+
+    def label(x, y, outputs):
+        del x, outputs
+        return (y < 0).astype("int32")
+
+    return label
+
+
 def _validate(scenario, artifacts, backend, samples, seed) -> dict:
     from mjx_robust.systems.grid.validate import validate
 
@@ -171,6 +182,7 @@ SCENARIOS = [
         record=_record,
         validate=_validate,
         smoke=SMOKE,
+        signature=_signature,
     ),
     ScenarioSpec(
         name="grid-57",
@@ -184,5 +196,6 @@ SCENARIOS = [
         record=_record,
         validate=_validate,
         smoke=SMOKE,
+        signature=_signature,
     ),
 ]

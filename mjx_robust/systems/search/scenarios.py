@@ -85,6 +85,17 @@ def _record(scenario, artifacts) -> None:
     record(scenario, artifacts)
 
 
+def _signature(scenario):
+    """Which hiders escape: 1 for a hider whose smooth closest approach to every seeker stays beyond the sensing range."""
+    env = scenario.params
+
+    def label(x, y, outputs):
+        del outputs
+        return (env.rollout(x, y).margins > 0).astype("int32")
+
+    return label
+
+
 def _dims(env: SearchEnv) -> tuple[int, int]:
     return env.n_seek * env.n_control * 2, env.n_hide * env.n_control * 2
 
@@ -99,6 +110,7 @@ def _spec(name: str, **params) -> ScenarioSpec:
         run=dict(RUN),
         record=_record,
         smoke=dict(SMOKE),
+        signature=_signature,
     )
 
 
