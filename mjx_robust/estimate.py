@@ -111,10 +111,19 @@ Z95 = 1.959963984540054
 _OPTIONS: dict[str, dict[str, Any]] = {
     "mc": {"batch": 10_000, "keep": 1000},
     "is": {"batch": 10_000, "keep": 1000, "defensive": 0.1, "scale": 1.0, "components": 8, "seed": 0},
-    "smc": {"particles": None, "moves": 5, "kernel": "mala", "ess_fraction": 0.7, "step_size": None, "max_levels": None},
+    "smc": {
+        "particles": None,
+        "moves": 5,
+        "kernel": "mala",
+        "ess_fraction": 0.7,
+        "step_size": None,
+        "max_levels": None,
+        "smoothing": "probit",
+    },
     "subset": {"particles": None, "moves": 5, "kernel": "pcn", "p0": 0.2, "step_size": None, "max_levels": None},
 }
 _KERNELS = {"smc": ("mala", "rmh", "pcn"), "subset": ("pcn", "mala")}
+_SMOOTHINGS = ("probit", "hinge")
 _TARGET_ACCEPT = {"mala": 0.574, "rmh": 0.234, "pcn": 0.3}
 
 
@@ -377,6 +386,8 @@ def _resolve_options(method: str, budget: int, options: dict[str, Any], devices:
     moves = opts["moves"]
     if not (isinstance(moves, (int, np.integer)) and moves >= 1):
         raise ConfigError(f"{method}: moves (MCMC steps per level) must be a positive integer; got {moves!r}")
+    if method == "smc" and opts["smoothing"] not in _SMOOTHINGS:
+        raise ConfigError(f"smc: unknown smoothing {opts['smoothing']!r}; choose one of {', '.join(_SMOOTHINGS)}")
     if method == "smc" and not 0 < opts["ess_fraction"] < 1:
         raise ConfigError(f"smc: ess_fraction must be in (0, 1); got {opts['ess_fraction']!r}")
     if method == "subset" and not 0 < opts["p0"] < 1:
@@ -695,9 +706,31 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
     p0 = opts.get("p0", 0.1)
     n_keep = max(1, int(math.ceil(p0 * n)))
 
+    smoothing = opts.get("smoothing", "hinge")
+    probit = method == "smc" and smoothing == "probit"
+
     def hinge(s):
         """The tempered log-likelihood ``min(s, 0)``: 0 on the failure set, negative below it."""
         return jnp.minimum(s, 0.0)
+
+    def lik(level, s):
+        """smc's log-likelihood at temperature ``level``: ``level min(s, 0)`` (hinge) or
+        ``log(2 Phi(level s))`` (probit: 0 at level 0, -> log 2 on the failure set and -inf off
+        it as level grows); -inf where the score is -inf, and the limit where it is +inf."""
+        if not probit:
+            return jnp.where(s > -jnp.inf, level * hinge(jnp.where(s > -jnp.inf, s, 0.0)), -jnp.inf)
+        t = level * jnp.where(jnp.isfinite(s), s, 0.0)
+        out = math.log(2.0) + jax.scipy.special.log_ndtr(t)
+        out = jnp.where(s == jnp.inf, jnp.where(level > 0, math.log(2.0), 0.0), out)
+        return jnp.where(s == -jnp.inf, -jnp.inf, out)
+
+    def lik_slope(level, s):
+        """``d lik / d g`` where ``g`` is the stored gradient (of ``min(s, 0)``, or of ``s`` for probit)."""
+        if not probit:
+            return level
+        t = level * jnp.where(jnp.isfinite(s), s, 0.0)
+        mills = jnp.exp(jax.scipy.stats.norm.logpdf(t) - jax.scipy.special.log_ndtr(t))
+        return jnp.where(jnp.isfinite(s), level * mills, 0.0)
 
     # one particle, one simulator call
     if use_grad:
@@ -705,7 +738,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
         def evaluate(design, z):
             def fn(z_):
                 s, f, c = model.evaluate(design, z_)
-                return hinge(s), (s, f, c)
+                return (s if probit else hinge(s)), (s, f, c)
 
             (_, (s, f, c)), g = jax.value_and_grad(fn, has_aux=True)(z)
             g = jnp.where(jnp.isfinite(g), g, 0.0)
@@ -721,8 +754,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
         """Log-density of the current target in standard space, up to a constant."""
         prior = -0.5 * jnp.sum(z * z)
         if method == "smc":
-            lik = jnp.where(s > -jnp.inf, level * hinge(s), -jnp.inf)
-            return prior + lik
+            return prior + lik(level, s)
         return jnp.where(s >= level, prior, -jnp.inf)
 
     def move_one(design, key, z, s, f, c, g, level, step):
@@ -734,7 +766,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
         elif kernel == "rmh":
             z_new = z + jnp.sqrt(2.0 * step) * xi
         else:  # mala
-            drift = -z + (level * g if method == "smc" else 0.0)
+            drift = -z + (lik_slope(level, s) * g if method == "smc" else 0.0)
             z_new = z + step * drift + jnp.sqrt(2.0 * step) * xi
         s_new, f_new, c_new, g_new = evaluate(design, z_new)
         lt, lt_new = log_target(z, s, level), log_target(z_new, s_new, level)
@@ -743,7 +775,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
         elif kernel == "rmh":
             log_ratio = lt_new - lt
         else:
-            drift_new = -z_new + (level * g_new if method == "smc" else 0.0)
+            drift_new = -z_new + (lik_slope(level, s_new) * g_new if method == "smc" else 0.0)
             fwd = -jnp.sum((z_new - z - step * drift) ** 2) / (4.0 * step)
             bwd = -jnp.sum((z - z_new - step * drift_new) ** 2) / (4.0 * step)
             log_ratio = lt_new - lt + bwd - fwd
@@ -772,14 +804,13 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
         """``(new level, log potentials, final?)`` from the current particles."""
         s = parts.s
         if method == "smc":
-            ell = hinge(s)
-            finite = ell > -jnp.inf
+            finite = s > -jnp.inf
             frac_fail = jnp.mean(parts.f)
             from blackjax.smc.ess import log_ess
             from blackjax.smc.solver import dichotomy
 
             def logg(delta):
-                return jnp.where(finite, delta * ell, -jnp.inf)
+                return jnp.where(finite, lik(level + delta, s) - jnp.where(finite, lik(level, s), 0.0), -jnp.inf)
 
             def fun(u):
                 return log_ess(logg(jnp.exp(u))) - jnp.log(ess_fraction * n)
@@ -870,7 +901,7 @@ def _particle_core(model: _Model, method: str, opts: dict, sharding):
         final = loop.final
         parts = loop.parts
         if method == "smc":
-            h = parts.f * jnp.exp(-loop.level * hinge(jnp.where(parts.s > -jnp.inf, parts.s, 0.0)))
+            h = jnp.where(parts.f, jnp.exp(-lik(loop.level, jnp.where(parts.s > -jnp.inf, parts.s, 0.0))), 0.0)
         else:
             h = parts.f.astype(jnp.float32)
         term, var = _lee_whiteley(h, loop.eve, loop.log_z, loop.k)
