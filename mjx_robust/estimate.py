@@ -12,12 +12,13 @@ method     what it does
            self-normalised estimators, their effective sample sizes, a delta-method
            interval on the plain (unbiased) one. As good as the predicted failures.
 ``smc``    adaptive tempered sequential Monte Carlo towards the failure set: targets
-           ``pi_b(z) ~ N(z; 0, I) exp(b min(s(z), 0))`` for ``b`` from 0 upwards, each
+           ``pi_b(z) ~ N(z; 0, I) 2 Phi(b s(z))`` (a probit-smoothed indicator of
+           ``s >= 0``; ``smoothing="hinge"``: ``exp(b min(s(z), 0))``) for ``b`` from 0 upwards, each
            increment chosen (bisection, blackjax's ``dichotomy`` and ``log_ess``) so that the
            incremental weights keep an ESS of ``ess_fraction * N`` (0.7); multinomial
            resampling (blackjax); ``moves`` MALA steps per level through the simulator's
            gradient (or RMH, pCN), step size adapted to the acceptance rate; stops once
-           ``ess_fraction`` of the particles fail, and ``P = Z_b mean(1{failed})``.
+           ``ess_fraction`` of the particles fail, and ``P = Z_b mean(1{failed} / 2 Phi(b s))``.
 ``subset`` subset simulation in its SMC form (adaptive multilevel splitting, Cerou et al.
            2012): each level ``s >= L_k`` is the ``1 - p0`` quantile (0.8) of the particles'
            scores; the survivors are resampled multinomially and moved by ``moves`` pCN
@@ -27,9 +28,14 @@ method     what it does
 =========  ==============================================================================
 
 ``subset`` only uses the order of the scores, so it does not care how the score is
-scaled; ``smc`` tempers ``exp(b s)`` and does: a score that grows faster than the prior's
-log-density falls (``|y|^2`` against ``|z|^2 / 2`` in low dimension) makes its targets
-jump at ``b = 1/2`` and its particles lag (see ``benchmarks/estimators``).
+scaled. ``smc`` with the hinge ``exp(b min(s, 0))`` does: a score that grows like the
+prior's log-density falls (``|y|^2`` against ``|z|^2 / 2`` in low dimension) makes its
+targets jump at ``b = 1/2`` (the tempered prior flattens inside the ball) and its particles
+lag, a bias its interval cannot see (coverage 0.08 for d = 2, P = 1e-8). The probit
+``log 2 Phi(b s)``, the default, falls like ``-(b s)^2 / 2`` below the failure set, faster
+than any such score, so no temperature cancels the prior, and it covers there (0.97; see
+``benchmarks/estimators``). For probit-smc the MALA drift uses the gradient of ``s`` times
+the inverse Mills ratio; the hinge's is the gradient of ``min(s, 0)``.
 
 **Standard space.** ``is``, ``smc`` and ``subset`` work on ``z ~ N(0, I)`` with
 ``y = failure_prior.from_standard(z)`` (see :mod:`mjx_robust.priors`), so their target is
@@ -64,10 +70,11 @@ numbers are those of one device. Compiled estimators are cached per problem, met
 budget, options and shapes. Simulator calls are counted where they happen, per repeat;
 ``gradient_calls`` counts the calls that also differentiated the simulator (MALA).
 
-Thin wrappers to come: ``mjx-robust estimate DIR`` (a run folder's best design and failure
-chains -> ``estimate(..., predicted_failures=chains)`` -> ``Estimate.to_dict()`` as
-``estimate.json``), a recording of ``Estimate.modes().modes[i].representative``, and the
-scenario agreement runs against ``method="mc"`` with a large budget.
+Wrappers: ``mjx-robust estimate DIR`` (:func:`mjx_robust.runner.estimate_run`: a run
+folder's repaired design, ``is`` fitted on its failing chains, ``estimate.json`` with the
+failure modes, ``estimate_failures.npz``, ``modes.rrd`` with one representative per mode);
+the stress test sorts its observed failures into those modes; the scenario agreement runs
+against ``method="mc"`` with a large budget are ``scripts/bench_estimate_scenarios.py``.
 """
 
 from __future__ import annotations
@@ -1133,7 +1140,8 @@ def estimate(
         ``is``: ``batch``, ``keep``, ``defensive`` (the prior's share, 0.1), ``scale`` (covariance
         multiplier, 1), ``components`` (most mixture components, 8), ``seed`` (clustering);
         ``smc``: ``particles`` (from the budget), ``moves`` (5 per level), ``kernel`` (``mala``,
-        ``rmh``, ``pcn``), ``ess_fraction`` (0.5), ``step_size``, ``max_levels``;
+        ``rmh``, ``pcn``), ``ess_fraction`` (0.7), ``step_size``, ``max_levels``, ``smoothing``
+        (``probit``, or ``hinge``);
         ``subset``: ``particles``, ``moves``, ``kernel`` (``pcn``, ``mala``), ``p0`` (0.1),
         ``step_size``, ``max_levels``.
     """

@@ -112,6 +112,22 @@ def test_rare_event_accuracy_at_1e6_in_100_dimensions(method):
     assert 0.5 < claimed / spread < 2.0, (claimed, spread)
 
 
+@pytest.mark.slow
+def test_smc_covers_the_low_dimensional_chi_square_tail():
+    """d = 2, ``|y|^2 >= r^2`` at P = 1e-8: the score grows like the prior's log-density falls.
+    Tempering the hinge ``b min(s, 0)`` lags behind its targets there (coverage 0.08 over 100
+    repeats, bias -29 %, ``benchmarks/estimators``); the probit ``log 2 Phi(b s)`` (the default)
+    covers (0.97, mean relative error 0.06 on this machine)."""
+    problem = rare.rare_event_problem(2)
+    design, p_true = rare.sphere_design(2, 1e-8)
+    res = estimate_repeats(problem, design, jax.random.fold_in(KEY, 77), "smc", 100_000, REPEATS, particles=500)
+    assert all(r.converged and r.simulator_calls <= 100_000 for r in res)
+    assert coverage(res, p_true) >= 0.90
+    rel = np.array([abs(r.p / p_true - 1) for r in res])
+    assert rel.mean() <= 0.20, rel.mean()
+    assert abs(np.mean([r.p for r in res]) / p_true - 1) < 0.05  # no bias beyond ~3 standard errors of the mean
+
+
 def test_counts_and_result_record():
     """Calls are counted exactly (smc: N per level per move plus the N first draws; MALA also differentiates)."""
     r = runs("smc", "linear-1e-6")[0]
