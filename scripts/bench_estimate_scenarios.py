@@ -228,21 +228,27 @@ def main(argv=None) -> int:
     }
     t0 = time.perf_counter()
     results = []
+
+    def write(complete: bool) -> str:
+        meta["wall_s"] = time.perf_counter() - t0
+        meta["load_end"] = loadavg()
+        meta["complete"] = complete
+        text = markdown(results, meta)
+        if args.out:  # after every scenario, so an interrupted run keeps what it finished
+            stem = "scenarios" + (f"-{args.tag}" if args.tag else "")
+            out = Path(args.out)
+            io.write_json(out / f"{stem}.json", {"meta": meta, "results": results})
+            io.atomic_write_bytes(out / f"{stem}.md", text.encode())
+        return text
+
     for name in args.scenarios.split(","):
         try:
             results.append(bench(name.strip(), args, run_dirs))
         except Exception as exc:  # report and go on with the next scenario
             print(f"{name}: failed: {type(exc).__name__}: {exc}", flush=True)
             results.append({"scenario": name, "error": f"{type(exc).__name__}: {exc}"})
-    meta["wall_s"] = time.perf_counter() - t0
-    meta["load_end"] = loadavg()
-    text = markdown(results, meta)
-    print(text)
-    if args.out:
-        stem = "scenarios" + (f"-{args.tag}" if args.tag else "")
-        out = Path(args.out)
-        io.write_json(out / f"{stem}.json", {"meta": meta, "results": results})
-        io.atomic_write_bytes(out / f"{stem}.md", text.encode())
+        write(False)
+    print(write(True))
     return 0
 
 
