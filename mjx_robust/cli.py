@@ -8,6 +8,7 @@
     mjx-robust matrix SCENARIO --methods mala,rmh,gd,dr --seeds 0,1,2,3 [--runs runs] [--jobs N]
     mjx-robust plot DIR... --out PNG [--histograms PNG]
     mjx-robust report DIR... --out REPORT.md
+    mjx-robust sanity SCENARIO... [--samples N] [--json OUT]
 
 ``--import MODULE`` (repeatable, or ``MJX_ROBUST_IMPORT``) imports a module or ``.py`` file
 that registers scenarios of your own (``mjx_robust.scenarios.register``).
@@ -129,6 +130,22 @@ def _cmd_stress(args) -> int:
         if "failure_rate" in report.get("before_repair", {}):
             line += f" (before repair {report['before_repair']['failure_rate']:.4g})"
     print(line)
+    return 0
+
+
+def _cmd_sanity(args) -> int:
+    from mjx_robust import sanity
+    from mjx_robust.runfolder import write_json
+
+    overrides = parse_sets(args.set or [])
+    rows = []
+    print(sanity.MARKDOWN_HEADER)
+    for name in args.scenarios:
+        row = sanity.sanity(name, n=args.samples, seed=args.seed, grad_points=args.grad_points, batch=args.batch, overrides=overrides)
+        rows.append(row)
+        print(sanity.markdown_row(row), flush=True)
+        if args.json:
+            write_json(args.json, {"band": list(sanity.BAND), "rows": rows})
     return 0
 
 
@@ -323,6 +340,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--missing", default=None, metavar="JSON", help='reasons for missing runs: {"SCENARIO/METHOD-sSEED" or "SCENARIO": "reason"}'
     )
     p_rp.set_defaults(func=_cmd_report)
+
+    p_sn = sub.add_parser("sanity", help="initial-design failure rate, cost spread and gradient check of scenarios")
+    p_sn.add_argument("scenarios", nargs="+")
+    p_sn.add_argument("--samples", type=int, default=100_000, help="prior samples of y for the failure rate")
+    p_sn.add_argument("--seed", type=int, default=0, help="the run seed whose initial design is tested")
+    p_sn.add_argument("--grad-points", type=int, default=3, help="prior samples at which the gradient is checked")
+    p_sn.add_argument("--batch", type=int, default=2_000, help="samples per compiled batch")
+    p_sn.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every scenario (repeatable)")
+    p_sn.add_argument("--json", default=None, help="write the rows here (rewritten after each scenario)")
+    _add_import(p_sn)
+    p_sn.set_defaults(func=_cmd_sanity)
     return parser
 
 

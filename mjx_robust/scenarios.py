@@ -61,7 +61,7 @@ class Listing(NamedTuple):
 
 
 _SEARCH = "mjx_robust.systems.search.scenarios"
-_SEARCH_FAILURE = "J >= 0: the hiders' closest approaches exceed the sensing range on average"
+_SEARCH_FAILURE = "some hider escapes: its closest approach to every seeker exceeds the sensing range r"
 _FORMATION = "mjx_robust.systems.formation.scenarios"
 _FORMATION_FAILURE = "J >= 20: the comm graph's lambda_2 collapses or the goal is missed"
 _GRID = "mjx_robust.systems.grid.scenarios"
@@ -75,10 +75,12 @@ BUILTIN: dict[str, Listing] = {
         "J >= 2",
         (2, 2),
     ),
-    "search-3v5": Listing(_SEARCH, "search-evasion at the hardware size: 3 seekers vs 5 hiders, r = 0.25 m", _SEARCH_FAILURE, (30, 50)),
-    "search-6v10": Listing(_SEARCH, "search-evasion, 6 seekers vs 10 hiders, Bezier paths, 3.2 x 2.0 m, 100 s", _SEARCH_FAILURE, (60, 100)),
+    "search-3v5": Listing(
+        _SEARCH, "search-evasion at the hardware size: 3 seekers vs 5 hiders, 3.2 x 2.0 m, r = 0.25 m", _SEARCH_FAILURE, (30, 50)
+    ),
+    "search-6v10": Listing(_SEARCH, "search-evasion, 6 seekers vs 10 hiders, Bezier paths, 6.4 x 4.0 m, 100 s", _SEARCH_FAILURE, (60, 100)),
     "search-12v20": Listing(
-        _SEARCH, "search-evasion, 12 seekers vs 20 hiders, Bezier paths, 3.2 x 2.0 m, 100 s", _SEARCH_FAILURE, (120, 200)
+        _SEARCH, "search-evasion, 12 seekers vs 20 hiders, Bezier paths, 12.8 x 4.0 m, 100 s", _SEARCH_FAILURE, (120, 200)
     ),
     "formation-5": Listing(
         _FORMATION, "5 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up", _FORMATION_FAILURE, (30, 1228)

@@ -18,19 +18,47 @@ from mjx_robust.systems.grid.scenarios import case_data, dispatch_problem
 
 
 @pytest.mark.parametrize(
-    "name,dims,sizes,tau_y",
+    "name,dims,sizes,tau_x,tau_y,aggregate",
     [
-        ("grid-14", (32, 20), {"gen_p": 5, "gen_v": 5, "load_p": 11, "load_q": 11}, 1e-2),
-        ("grid-57", (98, 80), {"gen_p": 7, "gen_v": 7, "load_p": 42, "load_q": 42}, 1e-3),
+        ("grid-14", (32, 20), {"gen_p": 5, "gen_v": 5, "load_p": 11, "load_q": 11}, 1e-6, 1e-2, "min"),
+        ("grid-57", (98, 80), {"gen_p": 7, "gen_v": 7, "load_p": 42, "load_q": 42}, 1e-7, 1e-3, "mean"),
     ],
 )
-def test_dimensions_match_the_paper(name, dims, sizes, tau_y):
+def test_dimensions_match_the_paper(name, dims, sizes, tau_x, tau_y, aggregate):
     scenario = load(name)
     assert scenario.problem.dims() == dims
     assert dispatch_problem(scenario.params).design_sizes() == sizes
     cfg = scenario.config
     assert (cfg.rounds, cfg.substeps, cfg.n_designs, cfg.n_failures, cfg.quench_rounds) == (100, 10, 10, 10, 10)
-    assert (cfg.step_size_design, cfg.step_size_failure) == (1e-6, tau_y)
+    assert (cfg.step_size_design, cfg.step_size_failure) == (tau_x, tau_y)
+    assert cfg.failure_aggregate == aggregate and cfg.tempering == 5.0  # the paper's table lists tempering
+
+
+def test_shedding_load_raises_c_g_by_the_documented_price():
+    """c_g = generation cost + 100 per p.u. of unserved load: shedding 0.05 p.u. of real (then reactive)
+    load at a bus raises c_g by 100 x 0.05 plus the (small) change of the generation cost itself."""
+    scenario = load("grid-14")
+    with jax.enable_x64(True):
+        d = dispatch_problem(scenario.params)
+        bare = DispatchProblem(d.network, shed_price=0.0, shed_price_q=0.0)
+        assert (d.shed_price, d.shed_price_q) == (100.0, 100.0)
+        x = {k: jnp.asarray(v, jnp.float64) for k, v in d.nominal_design().items()}
+        ones = jnp.ones(d.network.n_line)
+        ev, ev_bare = jax.jit(lambda x: d.evaluate(x, None, ones)), jax.jit(lambda x: bare.evaluate(x, None, ones))
+        base, base_bare = ev(x), ev_bare(x)
+        assert abs(float(base["shed_cost"])) < 1e-5  # the nominal design serves every load (float32 rounding)
+        for key in ("load_p", "load_q"):
+            shed = dict(x, **{key: x[key].at[1].add(-0.05)})  # 0.05 p.u. less at the second load bus (within 70 %)
+            delta = float(ev(shed)["generation_cost"] - base["generation_cost"])
+            delta_bare = float(ev_bare(shed)["generation_cost"] - base_bare["generation_cost"])
+            assert delta == pytest.approx(100.0 * 0.05 + delta_bare, abs=1e-9)
+            assert delta > 4.9  # the generators' saving is a few hundredths at most
+        # and the gradient: more load (within limits) now lowers J instead of raising it ...
+        # (loads at 99 % of nominal: at 100 % the load limit's hinge has its kink)
+        y, inside = jnp.full(d.network.n_line, 30.0), dict(x, load_p=0.99 * x["load_p"])
+        assert np.all(np.asarray(jax.grad(d.cost)(inside, y)["load_p"]) < -70)
+        # ... where without the price shedding was rewarded (dJ/dP_l = +12 to +22 per p.u.)
+        assert np.all(np.asarray(jax.grad(bare.cost)(inside, y)["load_p"]) > 10)
 
 
 def test_priors_bounds_and_line_failure_probability():
@@ -96,8 +124,34 @@ def test_failure_level_and_nonconvergence_cost():
     scenario = load("grid-14")
     d = dispatch_problem(scenario.params)
     assert scenario.problem.failure_level == pytest.approx(d.max_generation_cost() + 100 * 0.01)
-    assert 3.0 < d.max_generation_cost() < 3.3  # case14: sum of each unit's cost at PMAX / 1e4
+    bare = DispatchProblem(d.network)
+    assert 3.0 < bare.max_generation_cost() < 3.3  # case14: sum of each unit's cost at PMAX / 1e4
+    # plus shedding every load to 70 %: 0.3 x 100 x (sum |PD| + sum |QD|) p.u.
+    shed = 0.3 * 100 * (np.abs(d.network.pd).sum() + np.abs(d.network.qd).sum())
+    assert d.max_generation_cost() == pytest.approx(bare.max_generation_cost() + shed)
     assert np.isinf(d.nonconverged_cost)
+
+
+def test_failure_predicate_is_a_violation_of_a_hundredth_or_no_solution():
+    scenario = load("grid-14")
+    problem, d = scenario.problem, dispatch_problem(scenario.params)
+    x = {k: jnp.asarray(v) for k, v in d.nominal_design().items()}
+    healthy = jnp.full(d.network.n_line, 30.0)
+    evaluate = jax.jit(problem.evaluate)
+    out = jax.jit(problem.cost)(x, healthy)
+    viol = float(out[1]["violation"])
+    assert viol > 0.01  # the case dispatch itself exceeds Q limits by ~0.15 p.u.
+    assert bool(evaluate(x, healthy)[1])
+    # the same design with every generator Q limit met is no failure: move the gen_v set-points
+    # so that Q stays in range is hard to do by hand, so read the margin instead
+    margin = float(problem.margin(*out))
+    assert margin == pytest.approx(viol - 0.01, rel=1e-5)
+    # cut every line: no solution, J = inf, a failure
+    cost, failed = evaluate(x, jnp.full(d.network.n_line, -30.0))
+    assert not np.isfinite(float(cost)) and bool(failed)
+    # a tiny violation (under 0.01 p.u.) with a cost above nothing: the predicate says no failure
+    assert not bool(problem.failed(jnp.float32(5.0), {"violation": jnp.float32(0.005), "converged": jnp.bool_(True)}))
+    assert bool(problem.failed(jnp.float32(5.0), {"violation": jnp.float32(0.0), "converged": jnp.bool_(False)}))
 
 
 def test_recorder_draws_before_and_after_and_validation_matches_pypower(tmp_path):

@@ -17,11 +17,22 @@ a failed line.
 The cost is the paper's equation::
 
     J = c_g + L (v(P_g) + v(Q_g) + v(P_l) + v(Q_l) + v(|V|)),
+    c_g = sum_g gencost_g(P_g) + c_P sum_l (|PD_l| - |P_l|) + c_Q sum_l (|QD_l| - |Q_l|),
     v(u; lo, hi) = sum [u - hi]_+ + [lo - u]_+          (p.u.)
 
-with ``c_g`` the ``gencost`` polynomials (model 2) of the generators' real outputs,
-in units of ``cost_unit`` $/h (default ``baseMVA^2 = 10^4`` $/h, which makes the
-coefficients act on p.u. powers, as in the reference code). Generator Q limits are
+with ``c_g`` in units of ``cost_unit`` $/h (default ``baseMVA^2 = 10^4`` $/h, which makes
+the coefficients act on p.u. powers, as in the reference code): the ``gencost``
+polynomials (model 2) of the generators' real outputs plus the **unserved load**, the
+nominal demand ``PD``, ``QD`` less the dispatched ``P_l``, ``Q_l`` (p.u.), charged at
+``shed_price`` (real, ``c_P``) and ``shed_price_q`` (reactive, ``c_Q``) per p.u. So c_g is a
+function of P_g, P_l and Q_l, as the paper says. The default price, 100 per p.u. of real
+load shed, is $10,000 per MWh unserved at ``baseMVA = 100`` and the default unit (1 p.u. =
+100 MW for an hour = 100 x 10^4 $) -- a usual value-of-lost-load figure and the same
+weight per p.u. as the constraint penalty L; reactive load is charged at the same price per
+p.u. Without it, cutting load *lowered* J (the slack generator makes less, and violations
+shrink): at the case dispatch dJ/dP_l = +12 to +22 per p.u. on case14 and +1 to +52 on
+case57 (dJ/dQ_l up to +108 where a voltage limit is active); with the price every load
+increase that stays within limits is cheaper than shedding it (see ``tests/test_grid_scenario.py``). Generator Q limits are
 not enforced in the solve (MATPOWER's ``runpf`` default, ``ENFORCE_Q_LIMS = 0``):
 a PV bus keeps its voltage and any Q beyond the limits is penalised here.
 
@@ -92,6 +103,8 @@ class DispatchProblem:
       cost_unit: $/h per unit of ``c_g``.
       slack_model: ``"generator"`` or ``"grid"`` (module docstring).
       nonconverged_cost: ``J`` of a power flow that does not converge.
+      shed_price, shed_price_q: ``c_P``, ``c_Q``: cost units per p.u. of real / reactive load
+        not served (the scenarios use 100; 0 here keeps the bare generation cost).
       max_iter, tol: Newton limits (tol ``None``: the dtype's default).
       prior_sharpness: wall steepness of the smoothed uniform design prior.
     """
@@ -102,6 +115,8 @@ class DispatchProblem:
     cost_unit: float | None = None
     slack_model: str = "generator"
     nonconverged_cost: float = math.inf
+    shed_price: float = 0.0
+    shed_price_q: float = 0.0
     max_iter: int = 20
     tol: float | None = None
     prior_sharpness: float = 50.0
@@ -116,6 +131,9 @@ class DispatchProblem:
             raise ConfigError(f"load_dispatchability must be in [0, 1); got {self.load_dispatchability}")
         if not (math.isfinite(self.penalty) and self.penalty >= 0):
             raise ConfigError(f"penalty must be finite and >= 0; got {self.penalty}")
+        for name in ("shed_price", "shed_price_q"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ConfigError(f"{name} must be finite and >= 0; got {getattr(self, name)}")
         if self.cost_unit is not None and not (math.isfinite(self.cost_unit) and self.cost_unit > 0):
             raise ConfigError(f"cost_unit must be finite and > 0; got {self.cost_unit}")
         frac = 1.0 - self.load_dispatchability
@@ -229,13 +247,19 @@ class DispatchProblem:
             "voltage": jnp.sum(hinge(pf.vm, net.vmin, net.vmax)),
         }
         violation = sum(parts.values())
-        gen_cost = self.generation_cost(gen_p)
+        unserved_p = jnp.sum(jnp.abs(jnp.asarray(net.pd, dt)) - jnp.abs(pd))
+        unserved_q = jnp.sum(jnp.abs(jnp.asarray(net.qd, dt)) - jnp.abs(qd))
+        shed_cost = self.shed_price * unserved_p + self.shed_price_q * unserved_q
+        gen_cost = self.generation_cost(gen_p) + shed_cost
         total = gen_cost + self.penalty * violation
         cost = jnp.where(pf.converged, total, jnp.asarray(self.nonconverged_cost, dt))
         return {
             "cost": cost,
             "generation_cost": gen_cost,
+            "shed_cost": shed_cost,
+            "unserved_load": (unserved_p, unserved_q),
             "violation": violation,
+            "converged": pf.converged,
             "violations": parts,
             "gen_p": gen_p,
             "gen_q": gen_q,
@@ -255,9 +279,13 @@ class DispatchProblem:
         return jnp.sum(total) / jnp.asarray(self.unit, dt)
 
     def max_generation_cost(self) -> float:
-        """An upper bound of ``c_g`` over the design box: each generator's cost maximised over [PMIN, PMAX]."""
+        """An upper bound of ``c_g`` over the design box: each generator's cost maximised over [PMIN, PMAX],
+        plus the price of shedding every load to its lower bound."""
         net = self.network
-        total = 0.0
+        frac = self.load_dispatchability
+        total = self.unit * (
+            self.shed_price * frac * float(np.sum(np.abs(net.pd))) + self.shed_price_q * frac * float(np.sum(np.abs(net.qd)))
+        )
         for g in range(net.n_gen):
             grid = np.linspace(net.pmin[g], net.pmax[g], 1001) * net.base_mva
             total += float(np.max(np.polynomial.polynomial.polyval(grid, net.cost_poly[g])))

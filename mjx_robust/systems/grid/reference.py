@@ -81,6 +81,9 @@ def reference_evaluation(problem, case: Mapping[str, Any], x: Mapping[str, Any],
     )
     mw = gen_p * base
     gen_cost = sum(float(np.polynomial.polynomial.polyval(mw[g], net.cost_poly[g])) for g in range(net.n_gen)) / problem.unit
+    gen_cost += problem.shed_price * float(np.sum(np.abs(net.pd) - np.abs(pd))) + problem.shed_price_q * float(
+        np.sum(np.abs(net.qd) - np.abs(qd))
+    )  # unserved load (see dispatch.py)
     cost = gen_cost + problem.penalty * violation if ok else problem.nonconverged_cost
     return {
         "cost": float(cost),

@@ -9,14 +9,24 @@ on the IEEE 14- and 57-bus cases from MATPOWER (as PYPOWER ships them):
   uniform on the case's limits. 14-bus: 5 + 5 + 11 + 11 = 32; 57-bus: 7 + 7 + 42 + 42 = 98.
 * exogenous ``y``: one state per line (20 / 80), admittance ``sigmoid(y) Y_nom``,
   ``y ~ N(mu, s^2)`` with ``P(y < 0) = line_failure_prob`` (paper 0.05, reference 0.01).
-* cost: generation cost (``gencost``, in ``cost_unit`` $/h) plus ``penalty`` times the
-  hinge violations of generator P and Q limits, load limits and bus voltage limits
-  (see :mod:`mjx_robust.systems.grid.dispatch`). A power flow that does not converge costs
-  ``nonconverged_cost`` (+inf: rejected by MCMC, a failure in the stress test).
-* failure: ``J >= c_g,max + penalty * failure_violation`` where ``c_g,max`` bounds the
-  generation cost over the design box; so a failure has a total constraint
-  violation of at least ``failure_violation`` p.u. (0.01 p.u. = 1 MW / 1 MVAr /
-  0.01 p.u. of voltage by default), and usually more.
+* cost: the paper's ``c_g`` -- generation cost (``gencost``, in ``cost_unit`` $/h) plus the
+  unserved load charged at ``shed_price`` / ``shed_price_q`` (100 per p.u., i.e. $10,000 per
+  MWh not served at the default unit; 0 gives the older cost without a load term, in which
+  shedding load *lowered* J) -- plus ``penalty`` times the hinge violations of generator P and
+  Q limits, load limits and bus voltage limits (see :mod:`mjx_robust.systems.grid.dispatch`).
+  A power flow that does not converge costs ``nonconverged_cost`` (+inf: rejected by MCMC, a
+  failure in the stress test).
+* failure (a predicate on the cost's outputs): the power flow does not converge, or the total
+  constraint violation is at least ``failure_violation`` p.u. (0.01 p.u. = 1 MW / 1 MVAr /
+  0.01 p.u. of voltage by default); margin ``violation - failure_violation``. ``failure_level``
+  (``c_g,max + penalty * failure_violation``, ``c_g,max`` bounding c_g over the design box) is
+  kept as the cost scale: ``J`` at or above it implies the predicate.
+* run configuration: the paper's Table "Hyperparameters", with tempering ``lambda_k = 1 -
+  exp(-5 t_k)`` on (the table lists it; the reference left it off for power: ``--set
+  tempering=0``). grid-57 departs from the paper's tau_x = 1e-6 (design acceptance 0.1-0.3 %:
+  the design chains do not move, ``benchmarks/grid/README.md``): tau_x = 1e-7 and the mean over
+  designs as a failure's score (``failure_aggregate = mean``), with which seed 0 converged;
+  ``--set step_size_design=1e-6 --set failure_aggregate=min`` is the paper's.
 
 The power flow runs in JAX's default float (float32 unless ``JAX_ENABLE_X64=1``);
 float32 is accurate to about 1e-5 p.u., ample for the cost (see
@@ -49,6 +59,8 @@ class GridParams:
     slack_model: str = "generator"  # generator (MATPOWER: slack generator balances) | grid (free external connection)
     failure_violation: float = 0.01  # p.u.; failure level = max generation cost + penalty * this
     nonconverged_cost: float = math.inf  # J of a power flow that does not converge (inf: rejected)
+    shed_price: float = 100.0  # cost units per p.u. of real load not served (100 = $10,000/MWh at 1e4 $/h, 100 MVA)
+    shed_price_q: float = 100.0  # cost units per p.u. of reactive load not served
     pf_max_iter: int = 10  # Newton iterations (MATPOWER's default)
     pf_tol: float = 0.0  # max |mismatch| p.u.; 0 = default (1e-8 in float64, 1e-4 in float32)
 
@@ -89,6 +101,8 @@ def dispatch_problem(params: GridParams):
         cost_unit=params.cost_unit,
         slack_model=params.slack_model,
         nonconverged_cost=params.nonconverged_cost,
+        shed_price=params.shed_price,
+        shed_price_q=params.shed_price_q,
         max_iter=params.pf_max_iter,
         tol=params.pf_tol if params.pf_tol > 0 else None,
     )
@@ -106,10 +120,17 @@ def make_problem(params: GridParams):
 
     def cost(x, y):
         # the engine runs float32; under JAX_ENABLE_X64 the power flow itself runs in float64
-        return dispatch.cost(x, y).astype(jnp.float32)
+        out = dispatch.evaluate(x, y)
+        return out["cost"].astype(jnp.float32), {"violation": out["violation"], "converged": out["converged"]}
+
+    def failure_margin(cost, outputs):
+        v = jnp.asarray(outputs["violation"], jnp.float32) - params.failure_violation
+        return jnp.where(outputs["converged"] & jnp.isfinite(v), v, jnp.inf)
 
     return Problem(
         cost=cost,
+        has_aux=True,
+        failure_fn=failure_margin,
         design_prior=dispatch.design_prior(),
         failure_prior=line_state_prior(net.n_line, params.line_failure_prob, params.line_state_scale),
         failure_level=level,
@@ -134,7 +155,7 @@ def _validate(scenario, artifacts, backend, samples, seed) -> dict:
     return validate(scenario, artifacts, backend, samples, seed)
 
 
-def _run(step_size_failure: float) -> dict:
+def _run(step_size_failure: float, **extra) -> dict:
     return {
         "rounds": 100,  # K
         "substeps": 10,  # M
@@ -143,8 +164,9 @@ def _run(step_size_failure: float) -> dict:
         "step_size_design": 1e-6,  # tau_x (p.u. set-points)
         "step_size_failure": step_size_failure,  # tau_y
         "quench_rounds": 10,  # n_q
-        "tempering": 0.0,  # the reference leaves tempering off for power
+        "tempering": 5.0,  # the paper's table (the reference leaves it off for power)
         "stress_samples": 100_000,
+        **extra,
     }
 
 
@@ -180,7 +202,8 @@ SCENARIOS = [
         dims=_dims,
         # tau_y: the paper gives 1e-2 or 1e-3 for 57 buses; 1e-2 left MALA's failure chains at 3-4 %
         # acceptance here (measured, 2 seeds), so 1e-3
-        run=_run(1e-3),
+        # tau_x = 1e-7 and the mean over designs: at the paper's 1e-6 the design chains do not move
+        run=_run(1e-3, step_size_design=1e-7, failure_aggregate="mean"),
         record=_record,
         validate=_validate,
         smoke=SMOKE,

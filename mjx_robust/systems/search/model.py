@@ -22,6 +22,12 @@ Two nested softmins with the same ``b`` equal one softmin over (t, j), which is 
 is computed. ``J`` is what the hiders maximise: high J = hiders stay far from every
 seeker = the search failed. Each term lies within ``log(T n_seek) / b`` (0.09 m for
 1000 steps, 6 seekers, b = 100) below the hider's true closest approach minus r.
+
+Failure (the paper's, ``failure = "any"``): *some hider escapes detection*, i.e. some
+hider's true closest approach to every seeker over the whole game exceeds ``r``. The exact
+closest approaches are an auxiliary output of :meth:`SearchEnv.cost_and_outputs` (no
+gradient flows through them); the failure margin is ``max_i closest_i - r``.
+``failure = "sum"`` keeps the older ``J >= failure_level`` (the hiders escape on average).
 """
 
 from __future__ import annotations
@@ -36,7 +42,9 @@ import numpy as np
 from mjx_robust.errors import ConfigError
 from mjx_robust.systems.common import bernstein_basis, bezier_points, track_single_integrator
 
-__all__ = ["SearchEnv", "SearchRollout", "soft_closest_approach"]
+__all__ = ["SearchEnv", "SearchRollout", "soft_closest_approach", "closest_approach", "FAILURES"]
+
+FAILURES = ("any", "sum")
 
 
 def _block_logsumexp(a: jax.Array, b_: jax.Array, sharpness: float) -> jax.Array:
@@ -85,6 +93,12 @@ def soft_closest_approach(a: jax.Array, b_: jax.Array, sharpness: float, chunk: 
     return -acc / sharpness
 
 
+def closest_approach(a: jax.Array, b_: jax.Array) -> jax.Array:
+    """For each robot of group ``a`` (T, n_a, 2), its exact minimum distance over time to any robot of ``b_``: (n_a,)."""
+    d2 = jnp.sum((a[:, :, None, :] - b_[:, None, :, :]) ** 2, axis=-1)  # (T, n_a, n_b)
+    return jnp.sqrt(jnp.min(d2, axis=(0, 2)))
+
+
 class SearchRollout(NamedTuple):
     """Positions after each step, (T, n, 2), and each hider's margin (smooth closest approach - r)."""
 
@@ -116,7 +130,8 @@ class SearchEnv:
     unroll: int = 1  # lax.scan unroll (speed only; 1 compiles fastest at no measured cost)
     chunk: int = 50  # time steps per block of the distance computation (speed only)
     prior_sharpness: float = 50.0  # SmoothUniform wall steepness of both priors, in units of 1/(side length)
-    failure_level: float = 0.0  # J >= this is a failure
+    failure: str = "any"  # any: some hider's true closest approach > r (paper) | sum: J >= failure_level
+    failure_level: float = 0.0  # with failure="sum": J >= this is a failure
 
     def __post_init__(self) -> None:
         for name in ("n_seek", "n_hide"):
@@ -138,6 +153,8 @@ class SearchEnv:
             raise ConfigError(f"search: duration/dt gives {self.steps} steps; need at least 1")
         if not self.prior_sharpness > 0:
             raise ConfigError(f"search: prior_sharpness must be > 0; got {self.prior_sharpness}")
+        if self.failure not in FAILURES:
+            raise ConfigError(f"search: failure must be one of {', '.join(FAILURES)}; got {self.failure!r}")
         if self.gain * self.dt > 1.0:
             raise ConfigError(f"search: gain*dt = {self.gain * self.dt} > 1 overshoots the target every step")
 
@@ -187,3 +204,15 @@ class SearchEnv:
     def cost(self, x: jax.Array, y: jax.Array) -> jax.Array:
         """J(x, y): seekers' control points x (n_seek, P, 2), hiders' y (n_hide, P, 2)."""
         return jnp.sum(self.rollout(x, y).margins)
+
+    def cost_and_outputs(self, x: jax.Array, y: jax.Array) -> tuple[jax.Array, dict]:
+        """``(J, {"closest": (n_hide,)})``: the cost and each hider's exact closest approach (m, no gradient)."""
+        r = self.rollout(x, y)
+        closest = closest_approach(jax.lax.stop_gradient(r.hiders), jax.lax.stop_gradient(r.seekers))
+        return jnp.sum(r.margins), {"closest": closest}
+
+    def failure_margin(self, cost: jax.Array, outputs: dict) -> jax.Array:
+        """The failure margin of an evaluated game (failure iff >= 0), per ``failure``."""
+        if self.failure == "sum":
+            return cost - self.failure_level
+        return jnp.max(outputs["closest"]) - self.sensing_range

@@ -9,10 +9,16 @@ wall width 2 % of the arena's side).
 Choices (paper first; the authors' reference code, MIT-REALM/architect_corl_23, for what the
 paper leaves open):
 
-* Arena 3.2 m x 2.0 m (the paper's Robotarium arena) for every size; the authors'
-  launch line for 6v10 used 6.4 x 4.0 and their script's default for 12v20 is
-  12.8 x 4.0: pass ``width``/``height`` to reproduce those.
-* 100 s at dt = 0.1 s (the paper; the authors' script ran 50 s); speed cap 0.2 m/s
+* Arena: the authors' launch settings, 6.4 m x 4.0 m for 6v10 and 12.8 m x 4.0 m for 12v20;
+  the hardware-size 3v5 keeps the paper's 3.2 m x 2.0 m (the Robotarium). Decided from
+  measurements (``benchmarks/search/escape_rates.json``, 2,000 random seeker/hider plan
+  pairs each): in the paper's 3.2 x 2.0 arena some hider escapes in 1.25 % [0.85, 1.84] of
+  pairs for 6v10 and 0.15 % [0.05, 0.44] for 12v20, so a random seeker plan is already close
+  to perfect and there is nothing to repair; in the reference arenas 26.2 % [24.3, 28.2] (6v10)
+  and 38.3 % [36.1, 40.4] (12v20). The paper's arena stays one override away:
+  ``--set width=3.2 --set height=2.0``.
+* 100 s at dt = 0.1 s (the paper; the authors' script ran 50 s: ``--set duration=50``; with it
+  12v20's random pairs have an escaping hider almost always, 6v10's 40.5 %); speed cap 0.2 m/s
   for every robot; proportional tracking gain 1 /s; smooth-min sharpness b = 100.
 * Sensing range: the paper gives 0.5 m "for 2 seekers" and 0.25 m "for 3 seekers";
   the authors' script uses 0.5 m for every size, so 6v10 and 12v20 use 0.5 m and the
@@ -23,10 +29,12 @@ paper leaves open):
   off unless asked, we follow the paper; ``--set tempering=0`` turns it off.
   Gradient clipping at a global norm of 10, as in the authors' launch lines.
 
-Failure level: ``J >= 0``. ``J`` is the sum over hiders of (smooth closest approach to
-any seeker - r), so ``J >= 0`` means the hiders' closest approaches exceed the
-sensing range *on average*: as a team they evade (with one hider, exactly "the hider
-is never seen"). ``J = -n_hide r`` would be every hider touched by a seeker.
+Failure (the paper's): *some hider escapes detection*, i.e. some hider's true closest
+approach to every seeker over the game exceeds ``r`` (``failure = "any"``; the exact closest
+approaches are the cost's auxiliary output and the margin is ``max_i closest_i - r``). The
+older ``J >= failure_level`` (the hiders' smooth closest approaches exceed ``r`` *on average*,
+``J >= 0``) is ``--set failure=sum``; it is far rarer (a random pair of 6v10 plans in the
+reference arena: 0 of 2,000), which is why it is no longer the default.
 """
 
 from __future__ import annotations
@@ -71,7 +79,9 @@ def make_problem(env: SearchEnv):
     lo, hi = env.bounds()
     sharp = float(env.prior_sharpness)
     return Problem(
-        cost=env.cost,
+        cost=env.cost_and_outputs,
+        has_aux=True,
+        failure_fn=env.failure_margin,
         design_prior=priors.SmoothUniform(lo, hi, shape=(env.n_seek, env.n_control, 2), sharpness=sharp),
         failure_prior=priors.SmoothUniform(lo, hi, shape=(env.n_hide, env.n_control, 2), sharpness=sharp),
         failure_level=float(env.failure_level),
@@ -103,7 +113,7 @@ def _spec(name: str, **params) -> ScenarioSpec:
 
 
 SCENARIOS = [
-    _spec("search-6v10"),
-    _spec("search-12v20", n_seek=12, n_hide=20),
+    _spec("search-6v10", width=6.4, height=4.0),
+    _spec("search-12v20", n_seek=12, n_hide=20, width=12.8, height=4.0),
     _spec("search-3v5", n_seek=3, n_hide=5, sensing_range=0.25),
 ]
