@@ -97,7 +97,7 @@ BUILTIN: dict[str, Listing] = {
     "f16-gcas": Listing(
         "mjx_robust.systems.f16.scenarios",
         "F-16 ground collision avoidance: GCAS + gated neural residual vs initial (h, phi, theta, p, q)",
-        "J >= 15: crash (every crash has J >= 20)",
+        "crash: the flight reaches the ground (every crash has J >= 20)",
         (1701, 5),
     ),
     "push-franka": Listing(

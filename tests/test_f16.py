@@ -141,6 +141,25 @@ def test_crash_freezes_the_state_and_costs_at_least_15():
     assert costs[1] < 1.0  # level flight at 1500 ft
 
 
+def test_failure_predicate_is_the_crash_flag():
+    """f16-gcas fails iff the flight reaches the ground; failure=level keeps J >= 15 (which also
+    counts a near miss). 5 s flights of the zero-residual design (the GCAS alone)."""
+    ys = jnp.array([[300.0, np.pi, -np.pi / 3, 0.0, 0.0], [1500.0, 0.0, 0.0, 0.0, 0.0], [1200.0, 0.0, -1.2, 0.0, 0.0]])
+    problem = scenarios.load("f16-gcas", horizon_s=5.0).problem
+    level = scenarios.load("f16-gcas", horizon_s=5.0, failure="level").problem
+    assert level.failure_fn is None and problem.failure_fn is not None
+    design = jax.tree.map(jnp.zeros_like, problem.design_shape())
+    cost, outputs = jax.jit(jax.vmap(problem.cost, in_axes=(None, 0)))(design, ys)
+    crashed = np.asarray(outputs["crashed"])
+    assert crashed[0] and not crashed[1]  # inverted and diving at 300 ft; level at 1500 ft
+    failed = np.asarray(jax.vmap(problem.failed)(cost, outputs))
+    np.testing.assert_array_equal(failed, crashed)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(level.failed)(cost, outputs)), np.asarray(cost) >= 15.0)
+    assert np.all(np.asarray(outputs["min_h"])[crashed] <= 0.0) and np.all(np.asarray(outputs["min_h"])[~crashed] > 0.0)
+    with pytest.raises(ConfigError, match="failure"):
+        scenarios.load("f16-gcas", failure="stall")
+
+
 def test_cost_takes_roll_and_pitch_modulo_two_pi():
     """A flight that has rolled a full turn costs the same as one that has not."""
     cfg = sim.SimConfig(horizon_s=0.1)

@@ -46,7 +46,7 @@ def test_cost_and_gradients_are_finite_on_prior_samples(name):
     kx, ky = jax.random.split(jax.random.key(0))
     xs = mr.priors.sample_n(sc.problem.design_prior, kx, 2)
     ys = mr.priors.sample_n(sc.problem.failure_prior, ky, 2)
-    f = jax.jit(jax.vmap(jax.value_and_grad(sc.problem.cost, argnums=(0, 1))))
+    f = jax.jit(jax.vmap(jax.value_and_grad(sc.problem.value, argnums=(0, 1))))
     value, (gx, gy) = f(xs, ys)
     assert value.shape == (2,) and jnp.issubdtype(value.dtype, jnp.floating)
     assert np.all(np.isfinite(np.asarray(value))), value

@@ -19,9 +19,10 @@ def test_sizes_and_paper_run_configuration(name, dims):
     assert (cfg.n_designs, cfg.n_failures, cfg.rounds, cfg.substeps, cfg.quench_rounds) == (10, 10, 100, 10, 25)
     assert cfg.step_size_design == cfg.step_size_failure == 1e-2
     assert cfg.tempering == 5.0 and cfg.grad_clip == 10.0
-    assert sc.problem.failure_level == 0.0
+    assert sc.problem.failure_fn is not None and sc.problem.has_aux  # the paper's "any hider escapes"
     env = sc.params
-    assert (env.width, env.height, env.steps, env.max_speed) == (3.2, 2.0, 1000, 0.2)
+    arena = {"search-6v10": (6.4, 4.0), "search-12v20": (12.8, 4.0), "search-3v5": (3.2, 2.0)}[name]
+    assert (env.width, env.height, env.steps, env.max_speed) == (*arena, 1000, 0.2)
     assert env.sensing_range == (0.25 if name == "search-3v5" else 0.5)
 
 
@@ -51,7 +52,9 @@ def test_cost_is_the_sum_of_smooth_closest_approaches_minus_the_range():
     margins = np.asarray(r.margins)
     assert np.all(margins <= closest - env.sensing_range + 1e-4)
     assert np.all(margins >= closest - env.sensing_range - slack - 1e-4)
-    assert float(sc.problem.cost(x, y)) == pytest.approx(margins.sum(), rel=1e-5, abs=1e-5)
+    cost, outputs = sc.problem.cost(x, y)
+    assert float(cost) == pytest.approx(margins.sum(), rel=1e-5, abs=1e-5)
+    np.testing.assert_allclose(np.asarray(outputs["closest"]), closest, rtol=1e-5, atol=1e-6)  # the exact minimum
 
 
 def test_robots_that_stay_at_their_starts_give_the_closed_form_cost():
@@ -67,16 +70,48 @@ def test_robots_that_stay_at_their_starts_give_the_closed_form_cost():
     expected = np.sum(
         -(np.log(env.steps) + np.log(np.sum(np.exp(-b * (d - d.min(1, keepdims=True))), axis=1)) - b * d.min(1)) / b - env.sensing_range
     )
-    assert float(jax.jit(sc.problem.cost)(x, y)) == pytest.approx(expected, rel=1e-5)
+    assert float(jax.jit(sc.problem.value)(x, y)) == pytest.approx(expected, rel=1e-5)
     assert expected > 0  # 2.8 m apart with r = 0.25: every hider escapes, so J >= 0 is a failure
+
+
+def test_failure_is_exactly_one_hider_escaping_in_a_hand_built_game():
+    """Seekers stay at their starts; four hiders drive onto seeker 0 and one stays home, 2.8 m away.
+
+    Exactly one hider escapes, so the game is a failure, although J (the sum of margins) has four
+    hiders found; sending the fifth hider to a seeker as well makes it no failure."""
+    sc = mr.scenarios.load("search-3v5", duration=30.0)  # 0.2 m/s covers the 2.8 m in 14 s
+    env, problem = sc.params, sc.problem
+    s0, h0 = env.seeker_start(), env.hider_start()
+    x = jnp.repeat(jnp.asarray(s0)[:, None], env.n_control, axis=1)
+    targets = np.repeat(s0[:1], env.n_hide, axis=0)
+    targets[2] = h0[2]  # hider 2 stays where it starts
+    y = jnp.repeat(jnp.asarray(targets)[:, None], env.n_control, axis=1)
+    cost, outputs = jax.jit(problem.cost)(x, y)
+    closest = np.asarray(outputs["closest"])
+    escaped = closest > env.sensing_range
+    assert escaped.tolist() == [False, False, True, False, False]
+    assert closest[2] == pytest.approx(np.linalg.norm(h0[2] - s0, axis=-1).min(), rel=1e-5)  # nobody moved towards it
+    assert np.all(closest[~escaped] < 0.01)  # the others reached seeker 0
+    assert float(problem.margin(cost, outputs)) == pytest.approx(closest[2] - env.sensing_range, rel=1e-5)
+    assert bool(jax.jit(problem.evaluate)(x, y)[1])
+    # all five hiders driven onto seeker 0: every one is found, no failure
+    y_all = jnp.repeat(jnp.asarray(np.repeat(s0[:1], env.n_hide, axis=0))[:, None], env.n_control, axis=1)
+    cost_all, failed_all = jax.jit(problem.evaluate)(x, y_all)
+    assert not bool(failed_all)
+    # the older "on average" failure (J >= 0) calls the one-escapee game a failure only because
+    # hider 2's 2.65 m outweighs the others' -0.25 m each; failure=sum is still there
+    legacy = mr.scenarios.load("search-3v5", duration=30.0, failure="sum").problem
+    assert bool(legacy.evaluate(x, y)[1]) == (float(cost) >= 0)
+    with pytest.raises(ConfigError, match="failure"):
+        mr.scenarios.load("search-3v5", failure="all")
 
 
 def test_gradients_match_central_differences():
     """Directional derivatives along random directions, float64, a 20 s game (200 steps): rtol 1e-5."""
     with jax.enable_x64(True):
         sc = mr.scenarios.load("search-6v10", duration=20.0)
-        cost = jax.jit(sc.problem.cost)
-        grad = jax.jit(jax.grad(sc.problem.cost, argnums=(0, 1)))
+        cost = jax.jit(sc.problem.value)
+        grad = jax.jit(jax.grad(sc.problem.value, argnums=(0, 1)))
         x = jnp.asarray(sc.problem.design_prior.sample(jax.random.key(4)), jnp.float64)
         y = jnp.asarray(sc.problem.failure_prior.sample(jax.random.key(5)), jnp.float64)
         gx, gy = grad(x, y)

@@ -11,8 +11,13 @@ initial altitude, roll, pitch, roll rate and pitch rate,
 (independent; the prior is a Normal on the 5-vector, so each coordinate has its
 own random draw), the others from trim. 15 s at dt = 0.01 s (forward Euler, as
 the reference code; RK4 on request), stopped at ground
-contact or on leaving the model's envelope. ``J >= 15`` is a failure; every
-crash has ``J >= 20`` (see :mod:`mjx_robust.systems.f16.sim`).
+contact or on leaving the model's envelope.
+
+Failure (``failure = "crash"``, the default): the flight reaches the ground (a predicate on
+the simulation's ``crashed`` flag, the cost's auxiliary output). ``failure = "level"`` is the
+older ``J >= failure_level`` (15): every crash has ``J >= 20`` (see
+:mod:`mjx_robust.systems.f16.sim`), and J >= 15 also counts a pull-up within ~50 ft of the
+ground as a failure.
 
 Option ``whiten_failures``: with it, ``y`` is the standardised 5-vector
 ``z ~ N(0, I)`` and the initial condition is ``loc + scale * z``; the paper's
@@ -48,11 +53,14 @@ class F16Params:
     policy: PolicyConfig = PolicyConfig()  # the residual MLP, its prior box and gains, the threshold range
     gcas: GcasConfig = GcasConfig()  # flight_deck_ft, nz_pull, ...
     whiten_failures: bool = False  # y = standardised initial condition (see the module docstring)
-    failure_level: float = 15.0  # J >= this is a failure (every crash has J >= 20)
+    failure: str = "crash"  # crash: the flight reaches the ground (predicate) | level: J >= failure_level
+    failure_level: float = 15.0  # J >= this is a failure with failure="level" (every crash has J >= 20)
 
     def __post_init__(self) -> None:
         self.sim.check()
         self.policy.check()
+        if self.failure not in ("crash", "level"):
+            raise ConfigError(f"f16-gcas: failure must be crash or level; got {self.failure!r}")
         if not self.gcas.flight_deck_ft >= 0:
             raise ConfigError(f"f16-gcas: flight_deck_ft must be >= 0; got {self.gcas.flight_deck_ft}")
 
@@ -76,10 +84,15 @@ def make_problem(params: F16Params):
     failure_prior = priors.Normal(0.0, 1.0, shape=(5,)) if params.whiten_failures else priors.Normal(Y_LOC, Y_SCALE)
 
     def cost(x, y):
-        return sim_mod.flight_cost(x, initial_conditions(y, params), sim, pol, gcas)
+        return sim_mod.flight_cost_and_outputs(x, initial_conditions(y, params), sim, pol, gcas)
+
+    def crashed(cost, outputs):
+        return outputs["crashed"]
 
     return Problem(
         cost=cost,
+        has_aux=True,
+        failure_fn=crashed if params.failure == "crash" else None,
         design_prior=policy_mod.design_prior(pol),
         failure_prior=failure_prior,
         failure_level=float(params.failure_level),

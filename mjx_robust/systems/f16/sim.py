@@ -224,5 +224,17 @@ def flight_cost(
     gcas: GcasConfig = GcasConfig(),
 ):
     """J(S(x, y)) for one design and one initial condition ``y = (h, phi, theta, p, q)``."""
+    return flight_cost_and_outputs(design, y, sim, policy, gcas)[0]
+
+
+def flight_cost_and_outputs(
+    design: Mapping[str, Any] | None,
+    y,
+    sim: SimConfig = SimConfig(),
+    policy: PolicyConfig = PolicyConfig(),
+    gcas: GcasConfig = GcasConfig(),
+):
+    """``(J, {"crashed": bool, "min_h": ft})``: the cost, whether the flight reached the ground, its lowest altitude."""
     flight = simulate(design, initial_state(y), sim, policy, gcas)
-    return cost_from_flight(flight.states, sim)
+    outputs = {"crashed": flight.crashed[-1], "min_h": jax.lax.stop_gradient(jnp.min(flight.states[:, IDX["h"]]))}
+    return cost_from_flight(flight.states, sim), outputs
