@@ -80,7 +80,7 @@ def gradient_check(problem, x, ys, key, x64: bool = True) -> list[dict[str, Any]
             vec = _flat((x, y))[0]
             g = np.asarray(grad(jnp.asarray(vec, dtype)), np.float64)
             u = np.asarray(jax.random.normal(jax.random.fold_in(key, i), vec.shape), np.float64)
-            u /= np.linalg.norm(u)
+            u = u / np.linalg.norm(u)
             ad = float(g @ u)
             j0 = float(f(jnp.asarray(vec, dtype)))
             fds = {}
@@ -122,8 +122,14 @@ def sanity(
     batch: int = 2_000,
     overrides: dict[str, Any] | None = None,
     x64: bool = True,
+    design: Any = None,
+    design_label: str = "initial",
 ) -> dict[str, Any]:
-    """The sanity row of scenario ``name`` (JSON-ready; see the module docstring)."""
+    """The sanity row of scenario ``name`` (JSON-ready; see the module docstring).
+
+    ``design`` replaces the run's initial design (e.g. a case's own dispatch); ``design_label``
+    names it in the row.
+    """
     from mjx_robust import scenarios
     from mjx_robust.errors import ConfigError
 
@@ -132,7 +138,7 @@ def sanity(
     t0 = time.perf_counter()
     sc = scenarios.load(name, **(overrides or {}))
     problem = sc.problem
-    x0 = initial_design(sc, seed)
+    x0 = initial_design(sc, seed) if design is None else jax.tree.map(np.asarray, design)
     key = jax.random.fold_in(jax.random.key(seed), SANITY_KEY_SALT)
     costs, failed = stress_costs(problem, x0, key, n, batch=min(batch, n))
     t_rate = time.perf_counter() - t0
@@ -144,6 +150,7 @@ def sanity(
         "scenario": name,
         "overrides": {k_: str(v) for k_, v in (overrides or {}).items()},
         "seed": seed,
+        "design": design_label,
         "dims": list(problem.dims()),
         "failure": sc.spec.failure,
         "failure_predicate": problem.failure_fn is not None,
@@ -187,7 +194,11 @@ def markdown_row(row: dict[str, Any]) -> str:
     grad = f"{row['grad_norm_median']:.3g}" if "grad_norm_median" in row else "-"
     fd = f"{row['fd_rel_err_max']:.1e}" if "fd_rel_err_max" in row else "-"
     over = " ".join(f"{k}={v}" for k, v in row["overrides"].items())
-    name = row["scenario"] + (f" ({over})" if over else "")
+    name = (
+        row["scenario"]
+        + (f" ({over})" if over else "")
+        + ("" if row.get("design", "initial") == "initial" else f", {row['design']} design")
+    )
     return (
         f"| {name} | {row['samples']} | {100 * row['failure_rate']:.2f} % [{100 * lo:.2f}, {100 * hi:.2f}] | "
         f"{'yes' if row['in_band'] else 'no'} | {c['q5']:.4g} / {c['q50']:.4g} / {c['q99']:.4g} (std {c['std']:.3g}, "
