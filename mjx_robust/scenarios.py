@@ -65,7 +65,7 @@ _SEARCH_FAILURE = "some hider escapes: its closest approach to every seeker exce
 _FORMATION = "mjx_robust.systems.formation.scenarios"
 _FORMATION_FAILURE = "J >= 20: the comm graph's lambda_2 collapses or the goal is missed"
 _GRID = "mjx_robust.systems.grid.scenarios"
-_GRID_FAILURE = "J >= max generation cost + L x 0.01 p.u. of limit violation, or a power flow that does not converge"
+_GRID_FAILURE = "limit violations of >= 0.01 p.u. in total, or a power flow that does not converge"
 
 #: Built-in scenarios: name -> where they are defined and what ``list`` shows.
 BUILTIN: dict[str, Listing] = {
