@@ -135,6 +135,10 @@ def _leading(tree: PyTree) -> int:
     return sizes.pop()
 
 
+#: Which compiled kernel runs a plan's kernel name: MALA and gradient steps share one (noise flag).
+_FAMILY = {"mala": "langevin", "grad": "langevin", "rmh": "rmh"}
+
+
 def _kernel_plan(config: RunConfig, mode: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Per-round kernel names for (designs, failures); 'none' freezes a population."""
     K, nq = config.rounds, config.quench_rounds
@@ -290,36 +294,62 @@ class Engine:
 
     # -- one population's M steps ----------------------------------------------------
     def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size):
-        """M steps of the round's kernel for every chain; returns positions and diagnostics."""
+        """M steps of the round's kernel for every chain; returns positions, final log-densities, diagnostics.
+
+        MALA and the noise-free gradient step are one kernel (:func:`samplers.langevin`)
+        with the noise flag read from the round's kernel index, and the chain's first
+        evaluation is iteration 0 of the same scan as its M steps, so the cost and its
+        gradient are compiled once per population. Only RMH (no gradients) is a second
+        branch, and no method uses both.
+        """
         cfg = self.config
         n = _leading(positions)
         chain_keys = self._constrain(jax.random.split(key, n))
         positions = self._constrain(positions)
         clip = cfg.grad_clip if cfg.grad_clip > 0 else None
+        families = tuple(sorted({_FAMILY[name] for name in kernels}))
+        family_index = jnp.asarray([families.index(_FAMILY[name]) for name in kernels], jnp.int32)[kernel_index]
+        noise = jnp.asarray([name == "mala" for name in kernels])[kernel_index]
 
-        def branch(name):
+        def branch(family):
             def run(positions):
-                sampler = samplers.KERNELS[name](logdensity_fn, step_size, clip)
+                if family == "langevin":
+                    sampler = samplers.langevin(logdensity_fn, step_size, clip, noise)
 
-                def one_chain(position, chain_key):
-                    state = sampler.init(position)
+                    def one_chain(position, chain_key):
+                        step_keys = jax.random.split(chain_key, cfg.substeps)
+                        keys = jnp.concatenate([step_keys[:1], step_keys])  # iteration 0 only evaluates
+                        firsts = jnp.arange(cfg.substeps + 1) == 0
 
-                    def body(state, step_key):
-                        state, info = sampler.step(step_key, state)
-                        return state, (info.acceptance_rate, info.grad_norm)
+                        def body(state, inputs):
+                            state, info = sampler.step(inputs[0], state, first=inputs[1])
+                            return state, (info.acceptance_rate, info.grad_norm)
 
-                    state, (acc, gnorm) = jax.lax.scan(body, state, jax.random.split(chain_key, cfg.substeps))
-                    return state.position, state.logdensity, jnp.mean(acc), jnp.mean(gnorm)
+                        state, (acc, gnorm) = jax.lax.scan(body, sampler.blank(position), (keys, firsts))
+                        return state.position, state.logdensity, jnp.mean(acc[1:]), jnp.mean(gnorm[1:])
+
+                else:
+                    sampler = samplers.KERNELS[family](logdensity_fn, step_size, clip)
+
+                    def one_chain(position, chain_key):
+                        state = sampler.init(position)
+
+                        def body(state, step_key):
+                            state, info = sampler.step(step_key, state)
+                            return state, (info.acceptance_rate, info.grad_norm)
+
+                        state, (acc, gnorm) = jax.lax.scan(body, state, jax.random.split(chain_key, cfg.substeps))
+                        return state.position, state.logdensity, jnp.mean(acc), jnp.mean(gnorm)
 
                 return jax.vmap(one_chain)(positions, chain_keys)
 
             return run
 
-        branches = [branch(name) for name in kernels]
+        branches = [branch(family) for family in families]
         if len(branches) == 1:
             out = branches[0](positions)
         else:
-            out = jax.lax.switch(kernel_index, branches, positions)
+            out = jax.lax.switch(family_index, branches, positions)
         return (self._constrain(out[0]),) + tuple(out[1:])
 
     def _adapt(self, step_size, accept, kernels, kernel_index):
@@ -343,12 +373,14 @@ class Engine:
         # 1. repair against the current failures
         repair_ld = self.repair_logdensity(failures, lam)
         if self._design_kernels:
-            designs, _, x_acc, x_gnorm = self._advance(self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x)
+            # the chains' final log-densities are the tempered posterior of the final designs
+            # (non-finite values already -inf): no second evaluation
+            designs, x_logp, x_acc, x_gnorm = self._advance(self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x)
             x_acc_mean = jnp.mean(x_acc)
             step_x = self._adapt(step_x, x_acc_mean, self._design_kernels, design_kernel)
         else:
             x_acc_mean, x_gnorm = nan, jnp.full((1,), jnp.nan)
-        x_logp = jax.vmap(repair_ld)(designs)
+            x_logp = jax.vmap(repair_ld)(designs)
         x_finite = jnp.isfinite(x_logp)
         x_logp_clean = jnp.where(x_finite, x_logp, -jnp.inf)
         # If no design chain has a finite posterior (e.g. every design meets a failure it cannot
@@ -359,16 +391,19 @@ class Engine:
         # 2. predict against the updated designs
         predict_ld = self.predict_logdensity(designs, lam)
         if self._failure_kernels:
-            failures, _, y_acc, y_gnorm = self._advance(self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y)
+            failures, y_logp, y_acc, y_gnorm = self._advance(self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y)
             y_acc_mean = jnp.mean(y_acc)
             step_y = self._adapt(step_y, y_acc_mean, self._failure_kernels, failure_kernel)
         else:
             y_acc_mean, y_gnorm = nan, jnp.full((1,), jnp.nan)
-        y_logp = jax.vmap(predict_ld)(failures)
+            y_logp = jax.vmap(predict_ld)(failures)
 
-        # diagnostics of the best design
-        test_costs, test_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(test_ys)
-        pred_costs, pred_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(failures)
+        # diagnostics of the best design: test set and predicted failures in one batched evaluation
+        n_test = _leading(test_ys)
+        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b.astype(a.dtype)]), test_ys, failures)
+        all_costs, all_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(both)
+        test_costs, test_failed = all_costs[:n_test], all_failed[:n_test]
+        pred_costs, pred_failed = all_costs[n_test:], all_failed[n_test:]
 
         def rate(failed):
             if not self.problem.defines_failure:
@@ -442,12 +477,32 @@ class Engine:
         state = initial if state is None else self.place(state)
         test_ys = self.test_set(key)
         hist: dict[str, list[float]] = {name: list(history.get(name, [])) if history else [] for name in HISTORY_KEYS}
-        for k in range(start_round, self.config.rounds):
-            state, row = self.step(state, key, k, test_ys)
+        # Round k+1 is dispatched before round k's history row is read back and its callback
+        # (the checkpoint) runs, so the host's work overlaps the next round's computation.
+        # A row's wall_time is the time between the completions of consecutive rounds
+        # (round 0: from the start, compile included).
+        last_done = time.perf_counter()
+        pending = None
+
+        def finish(k, done_state, diag) -> None:
+            nonlocal last_done
+            row = {name: float(v) for name, v in sharding.to_host(diag).items()}
+            now = time.perf_counter()
+            row["round"] = float(k + 1)
+            row["wall_time"] = now - last_done
+            last_done = now
             for name in HISTORY_KEYS:
                 hist[name].append(row[name])
             if callback is not None:
-                callback(k, state, hist)
+                callback(k, done_state, hist)
+
+        for k in range(start_round, self.config.rounds):
+            state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys)
+            if pending is not None:
+                finish(*pending)
+            pending = (k, state, diag)
+        if pending is not None:
+            finish(*pending)
         host = sharding.to_host(state)
         init_host = sharding.to_host(initial)
         best = int(host.best_index)

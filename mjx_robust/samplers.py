@@ -44,6 +44,7 @@ __all__ = [
     "mala",
     "rmh",
     "gradient_step",
+    "langevin",
     "KERNELS",
 ]
 
@@ -193,6 +194,79 @@ def gradient_step(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_
         return SamplerState(*chosen), SamplerInfo(ok.astype(jnp.float32), ok, global_norm(state.logdensity_grad))
 
     return Sampler(init, step)
+
+
+class LangevinSampler(NamedTuple):
+    init: Callable[[PyTree], SamplerState]
+    step: Callable[..., tuple[SamplerState, SamplerInfo]]
+    blank: Callable[[PyTree], SamplerState]
+
+
+def _gaussian_like(key: jax.Array, position: PyTree) -> PyTree:
+    """Standard normal noise shaped like ``position``, drawn as blackjax's ``generate_gaussian_noise`` draws it."""
+    from jax.flatten_util import ravel_pytree
+
+    flat, unravel = ravel_pytree(position)
+    return unravel(jax.random.normal(key, shape=flat.shape, dtype=flat.dtype))
+
+
+def langevin(
+    logdensity_fn: LogDensity,
+    step_size: float | jax.Array,
+    grad_clip: float | jax.Array | None = None,
+    noise: bool | jax.Array = True,
+) -> Sampler:
+    """MALA and the noise-free gradient step in one kernel, switched by a (traced) ``noise`` flag.
+
+    With ``noise`` true a step is exactly :func:`mala`'s (blackjax's MALA kernel: the same
+    random draws, proposal, asymmetric MH correction in log space and a NaN log-ratio
+    rejected; tested equal); with ``noise`` false it is exactly :func:`gradient_step`'s
+    (``x' = x + tau g``, kept unless its log-density is not finite). Because the flag is a
+    value, not a Python branch, an engine whose rounds switch from sampling to quenching
+    compiles the cost and its gradient once instead of once per kernel.
+    """
+    target = sanitize(logdensity_fn, grad_clip)
+    noise = jnp.asarray(noise, bool)
+
+    def init(position: PyTree) -> SamplerState:
+        return _state_from(position, target)
+
+    def energy(state: SamplerState, new: SamplerState, tau) -> jax.Array:
+        # blackjax.mcmc.mala's transition energy from ``state`` to ``new``
+        theta = jax.tree.map(lambda x, nx, g: x - nx - tau * g, state.position, new.position, new.logdensity_grad)
+        dot = sum(jnp.sum(t * t) for t in jax.tree.leaves(theta))
+        return -new.logdensity + 0.25 * (1.0 / tau) * dot
+
+    def blank(position: PyTree) -> SamplerState:
+        """A placeholder state at ``position`` for ``step(..., first=True)`` (nothing evaluated)."""
+        value = jax.eval_shape(target, position)
+        return SamplerState(position, jnp.full(value.shape, -jnp.inf, value.dtype), jax.tree.map(jnp.zeros_like, position))
+
+    def step(key: jax.Array, state: SamplerState, first: bool | jax.Array = False) -> tuple[SamplerState, SamplerInfo]:
+        """One step; with ``first`` (traced) it only evaluates ``state.position`` (= ``init``), so a
+        scan over ``first, step, step, ...`` has one evaluation site of the log-density and gradient."""
+        key_noise, key_accept = jax.random.split(key)
+        xi = _gaussian_like(key_noise, state.position)
+        tau = step_size
+        first = jnp.asarray(first, bool)
+        sigma = jnp.where(noise & ~first, jnp.sqrt(2 * jnp.asarray(tau)), 0.0)
+        drift = jnp.where(first, 0.0, tau)
+        proposed = jax.tree.map(
+            lambda p, g, n: p + drift.astype(p.dtype) * g + sigma.astype(n.dtype) * n, state.position, state.logdensity_grad, xi
+        )
+        new = _state_from(proposed, target)
+        delta = energy(new, state, tau) - energy(state, new, tau)
+        log_p_accept = jnp.where(jnp.isnan(delta), -jnp.inf, delta)
+        p_accept = jnp.clip(jnp.exp(log_p_accept), max=1)
+        mh_accept = jax.random.bernoulli(key_accept, p_accept)
+        ok = jnp.isfinite(new.logdensity) | ~jnp.isfinite(state.logdensity)
+        accept = jnp.where(noise, mh_accept, ok) | first
+        rate = jnp.where(noise, p_accept, ok.astype(p_accept.dtype))
+        chosen = jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, state)
+        return SamplerState(*chosen), SamplerInfo(rate, accept, global_norm(state.logdensity_grad))
+
+    sampler = Sampler(init, step)
+    return LangevinSampler(sampler.init, sampler.step, blank)
 
 
 #: Kernels by name, as the engine selects them.

@@ -195,3 +195,31 @@ def test_pytree_positions():
     n = CHAINS // 4
     assert abs(float(out["b"].mean()) - 1.0) < Z / np.sqrt(n * 4)
     assert out["w"].shape == (n, 3, 2)
+
+
+@pytest.mark.parametrize("noise,reference", [(True, samplers.mala), (False, samplers.gradient_step)])
+def test_langevin_kernel_equals_mala_and_gradient_step(noise, reference):
+    """The engine's one kernel with a traced noise flag takes exactly blackjax MALA's / the gradient step's steps."""
+
+    def ld(p):  # a pytree position, a NaN region (x > 1.5) and clipping in play
+        x = p["x"]
+        base = -0.5 * jnp.sum((x - 0.3) ** 2) - jnp.sum(p["b"] ** 4)
+        return jnp.where(x[0] > 1.5, jnp.nan, base)
+
+    init = {"x": jax.random.normal(jax.random.key(20), (64, 2)), "b": jax.random.normal(jax.random.key(21), (64, 3))}
+    keys = jax.random.split(jax.random.key(22), 64)
+
+    def chains(make, flag):
+        def chain(x0, k):
+            sampler = make(flag)
+            state = sampler.init(x0)
+            state, info = jax.lax.scan(lambda s, kk: sampler.step(kk, s), state, jax.random.split(k, 30))
+            return state.position, state.logdensity, info.acceptance_rate, info.is_accepted
+
+        return jax.jit(jax.vmap(chain, in_axes=(0, 0)))(init, keys)
+
+    got = chains(lambda flag: samplers.langevin(ld, 0.2, 1.0, noise=flag), jnp.asarray(noise))
+    want = chains(lambda flag: reference(ld, 0.2, 1.0), None)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(g, np.float64), np.asarray(w, np.float64), rtol=1e-5, atol=1e-6)
+    assert 0.05 < float(np.mean(np.asarray(got[3]))) <= 1.0  # steps were taken (and, with noise, some refused)
