@@ -144,6 +144,80 @@ def worker(spec: str, rounds: int, stress_samples: int) -> dict:
     }
 
 
+SAME_RESULTS = [
+    (
+        "search-6v10",
+        "mala",
+        {"duration": "5", "rounds": "4", "quench_rounds": "2", "n_designs": "4", "n_failures": "4", "test_samples": "16"},
+    ),
+    ("search-6v10", "rmh", {"duration": "5", "rounds": "3", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
+    ("search-6v10", "gd", {"duration": "5", "rounds": "3", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
+    ("toy-gaussian", "mala", {"rounds": "6", "quench_rounds": "2"}),
+    ("toy-gaussian", "dr", {"rounds": "4"}),
+]
+
+
+def results_worker(index: int, path: str) -> None:
+    """Run ``SAME_RESULTS[index]`` with seed 0 and save designs, failures and history (npz)."""
+    from mjx_robust import xla_cpu
+
+    xla_cpu.apply()
+    import jax
+
+    import mjx_robust as mr
+    from mjx_robust.engine import Engine
+
+    name, method, sets = SAME_RESULTS[index]
+    sc = mr.scenarios.load(name, method=method, **sets)
+    res = Engine(sc.problem, sc.config).run(jax.random.key(0))
+    arrays = {f"design_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(res.designs))}
+    arrays.update({f"failure_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(res.failures))})
+    arrays.update({f"hist_{k}": np.asarray(v) for k, v in res.history.items() if k != "wall_time"})
+    np.savez(path, **arrays)
+
+
+def same_results(trees: list[tuple[str, Path]]) -> list[dict]:
+    """Max differences of the final populations and histories between the two trees, per case."""
+    rows = []
+    for i, (name, method, sets) in enumerate(SAME_RESULTS):
+        got = []
+        for _, tree in trees:
+            path = tempfile.mktemp(suffix=".npz")
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--results-worker", str(i), "--json", path]
+            proc = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(tree)}, cwd=tree, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise SystemExit(f"{name} {method} on {tree}: {proc.stderr.strip().splitlines()[-1:]}")
+            got.append(dict(np.load(path)))
+            os.unlink(path)
+        a, b = got
+        common = sorted(set(a) & set(b))
+        a, b = {k: a[k] for k in common}, {k: b[k] for k in common}
+        pop = max(float(np.max(np.abs(a[k] - b[k]))) for k in a if not k.startswith("hist_"))
+        scale = max(float(np.max(np.abs(a[k]))) for k in a if not k.startswith("hist_"))
+        hist = {k[5:]: float(np.nanmax(np.abs(a[k] - b[k]))) if np.any(np.isfinite(a[k])) else 0.0 for k in a if k.startswith("hist_")}
+        same_best = bool(np.array_equal(a["hist_best_index"], b["hist_best_index"]))
+        row = {"case": f"{name} {method} " + ",".join(f"{k}={v}" for k, v in sets.items()), "max_abs_population_diff": pop}
+        row.update(population_scale=scale, same_best_index=same_best, max_abs_history_diff=max(hist.values()), history_diff=hist)
+        print(
+            f"  {row['case']}: population max |diff| {pop:.2e} (scale {scale:.2f}), history {row['max_abs_history_diff']:.2e}", flush=True
+        )
+        rows.append(row)
+    return rows
+
+
+def same_table(rows: list[dict], rev: str) -> str:
+    lines = [f"### same seed, this tree against {rev}: final designs and failures, history", ""]
+    lines += [
+        "| case | max abs diff, populations | population scale | max abs diff, history rows | best index equal |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['case']} | {r['max_abs_population_diff']:.2e} | {r['population_scale']:.2f} | {r['max_abs_history_diff']:.2e} | {r['same_best_index']} |"
+        )
+    return "\n".join(lines)
+
+
 def run_tree(tree: Path, specs: list[str], rounds: int, stress_samples: int, timeout: float) -> list[dict]:
     """Each scenario in a fresh process with ``tree`` first on the path."""
     out = []
@@ -269,8 +343,13 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=3600, help="per process, seconds")
     ap.add_argument("--json", help="write all rows here")
     ap.add_argument("--md", help="write the tables here (markdown)")
+    ap.add_argument("--same-results", action="store_true", help="with --compare: same seed on both trees, compare final populations")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--results-worker", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.results_worker is not None:
+        results_worker(args.results_worker, args.json)
+        return 0
     if args.worker:
         row = worker(args.worker, args.rounds, args.stress_samples)
         Path(args.json).write_text(json.dumps(row, indent=1))
@@ -298,6 +377,8 @@ def main(argv=None) -> int:
         for label, tree in trees:
             print(f"{label}: {tree}", flush=True)
             results["trees"][label] = run_tree(tree, specs, args.rounds, args.stress_samples, args.timeout)
+        if args.same_results and len(trees) == 2:
+            results["same_results"] = same_results(trees)
         if args.full_run:
             for label, tree in trees:
                 for method in args.full_run_methods.split(","):
@@ -314,6 +395,8 @@ def main(argv=None) -> int:
             parts.append(table(results["trees"][label], label))
         if len(labels) == 2:
             parts.append(ratio_table(results["trees"][labels[1]], results["trees"][labels[0]], labels[1]))
+    if results.get("same_results"):
+        parts.append(same_table(results["same_results"], labels[1]))
     if results["full_run"]:
         parts.append(full_table(results["full_run"], "whole process"))
     text = "\n\n".join(parts) + "\n"
