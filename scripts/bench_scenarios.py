@@ -150,10 +150,10 @@ SAME_RESULTS = [
         "mala",
         {"duration": "5", "rounds": "4", "quench_rounds": "2", "n_designs": "4", "n_failures": "4", "test_samples": "16"},
     ),
-    ("search-6v10", "rmh", {"duration": "5", "rounds": "3", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
-    ("search-6v10", "gd", {"duration": "5", "rounds": "3", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
+    ("search-6v10", "rmh", {"duration": "5", "rounds": "3", "quench_rounds": "0", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
+    ("search-6v10", "gd", {"duration": "5", "rounds": "3", "quench_rounds": "0", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
     ("toy-gaussian", "mala", {"rounds": "6", "quench_rounds": "2"}),
-    ("toy-gaussian", "dr", {"rounds": "4"}),
+    ("toy-gaussian", "dr", {"rounds": "4", "quench_rounds": "0"}),
 ]
 
 
