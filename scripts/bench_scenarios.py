@@ -15,6 +15,8 @@ engine and runs ``--rounds + 1`` rounds of Algorithm 1 through ``Engine.step``
 * ``est_run_s``: ``compile_s + K * round_s``, the main loop of a full run (the
   "before repair" phase and the writing of results are not in it; ``--full-run``
   times a whole process);
+* ``compile_cpu_s``, ``round_cpu_s``: the same in process CPU time (all threads), which a
+  loaded machine inflates far less than wall time;
 * ``stress_per_s``: cost evaluations per second of the stress test
   (``stress.stress_costs`` on ``--stress-samples`` prior samples, second call, so
   without its compile).
@@ -105,16 +107,18 @@ def worker(spec: str, rounds: int, stress_samples: int) -> dict:
     test = eng.test_set(key)
     jax.block_until_ready((state, test))
     n_before = len(compile_events)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     state, _ = eng.step(state, key, 0, test)
-    first = time.perf_counter() - t0
+    first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
     backend_compile = sum(compile_events[n_before:])
-    times = []
+    times, cpu = [], []
     for k in range(1, min(rounds, cfg.rounds - 1) + 1):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         state, row = eng.step(state, key, k, test)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     steady = statistics.median(times) if times else float("nan")
+    steady_cpu = statistics.median(cpu) if cpu else float("nan")
     design = jax.tree.map(lambda leaf: np.asarray(leaf)[0], state.designs)
     skey = jax.random.key(1)
     n = int(stress_samples)
@@ -135,6 +139,8 @@ def worker(spec: str, rounds: int, stress_samples: int) -> dict:
         "compile_s": max(first - steady, 0.0),
         "backend_compile_s": backend_compile,
         "round_s": steady,
+        "compile_cpu_s": max(first_cpu - steady_cpu, 0.0),
+        "round_cpu_s": steady_cpu,
         "round_min_s": min(times) if times else float("nan"),
         "round_s_all": times,
         "est_run_s": max(first - steady, 0.0) + cfg.rounds * steady,
@@ -150,8 +156,16 @@ SAME_RESULTS = [
         "mala",
         {"duration": "5", "rounds": "4", "quench_rounds": "2", "n_designs": "4", "n_failures": "4", "test_samples": "16"},
     ),
-    ("search-6v10", "rmh", {"duration": "5", "rounds": "3", "quench_rounds": "0", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
-    ("search-6v10", "gd", {"duration": "5", "rounds": "3", "quench_rounds": "0", "n_designs": "4", "n_failures": "4", "test_samples": "16"}),
+    (
+        "search-6v10",
+        "rmh",
+        {"duration": "5", "rounds": "3", "quench_rounds": "0", "n_designs": "4", "n_failures": "4", "test_samples": "16"},
+    ),
+    (
+        "search-6v10",
+        "gd",
+        {"duration": "5", "rounds": "3", "quench_rounds": "0", "n_designs": "4", "n_failures": "4", "test_samples": "16"},
+    ),
     ("toy-gaussian", "mala", {"rounds": "6", "quench_rounds": "2"}),
     ("toy-gaussian", "dr", {"rounds": "4", "quench_rounds": "0"}),
 ]
@@ -290,7 +304,8 @@ def table(rows: list[dict], title: str) -> str:
             continue
         lines.append(
             f"| {r['scenario']} | {r['K']} | {r['compile_s']:.1f} | {r['backend_compile_s']:.1f} | {r['round_s']:.3f} | "
-            f"{r['est_run_s']:.0f} | {r['stress_per_s']:.0f} | {r['device']} | {r['load_before'][0]}-{r['load_after'][0]} |"
+            f"{r['est_run_s']:.0f} | {r.get('compile_cpu_s', float('nan')):.1f} | {r.get('round_cpu_s', float('nan')):.3f} | "
+            f"{r['stress_per_s']:.0f} | {r['device']} | {r['load_before'][0]}-{r['load_after'][0]} |"
         )
     return "\n".join(lines)
 
@@ -304,11 +319,12 @@ def ratio_table(base: list[dict], new: list[dict], rev: str) -> str:
     lines.append("|---|---|---|---|---|")
     for b, n in zip(base, new):
         if "error" in b or "error" in n:
-            lines.append(f"| {n['scenario']} | n/a | n/a | n/a | n/a |")
+            lines.append(f"| {n['scenario']} | n/a | n/a | n/a | n/a | n/a | n/a |")
             continue
         lines.append(
             f"| {n['scenario']} | {b['compile_s'] / max(n['compile_s'], 1e-9):.1f}x | {b['round_s'] / n['round_s']:.1f}x | "
-            f"{b['est_run_s'] / n['est_run_s']:.1f}x | {n['stress_per_s'] / b['stress_per_s']:.1f}x |"
+            f"{b['est_run_s'] / n['est_run_s']:.1f}x | {b['compile_cpu_s'] / max(n['compile_cpu_s'], 1e-9):.1f}x | "
+            f"{b['round_cpu_s'] / n['round_cpu_s']:.1f}x | {n['stress_per_s'] / b['stress_per_s']:.1f}x |"
         )
     return "\n".join(lines)
 
