@@ -295,12 +295,12 @@ def table(rows: list[dict], title: str) -> str:
     lines = [
         f"### {title}",
         "",
-        "| scenario | K | compile s | XLA compile s | steady s/round | est. main loop s | stress samples/s | device | load |",
+        "| scenario | K | compile s | XLA compile s | steady s/round | est. main loop s | compile CPU s | round CPU s | stress samples/s | device | load |",
     ]
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['scenario']} | | error: {r['error']} | | | | | | |")
+            lines.append(f"| {r['scenario']} | | error: {r['error']} | | | | | | | | |")
             continue
         lines.append(
             f"| {r['scenario']} | {r['K']} | {r['compile_s']:.1f} | {r['backend_compile_s']:.1f} | {r['round_s']:.3f} | "
@@ -311,20 +311,21 @@ def table(rows: list[dict], title: str) -> str:
 
 
 def ratio_table(base: list[dict], new: list[dict], rev: str) -> str:
+    nan = float("nan")
     lines = [
         f"### ratio {rev} / this tree (higher = this tree faster)",
         "",
-        "| scenario | compile | steady round | est. main loop | stress throughput (this / rev) |",
+        "| scenario | compile | steady round | est. main loop | compile, CPU time | round, CPU time | stress throughput (this / rev) |",
     ]
-    lines.append("|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|")
     for b, n in zip(base, new):
         if "error" in b or "error" in n:
             lines.append(f"| {n['scenario']} | n/a | n/a | n/a | n/a | n/a | n/a |")
             continue
         lines.append(
             f"| {n['scenario']} | {b['compile_s'] / max(n['compile_s'], 1e-9):.1f}x | {b['round_s'] / n['round_s']:.1f}x | "
-            f"{b['est_run_s'] / n['est_run_s']:.1f}x | {b['compile_cpu_s'] / max(n['compile_cpu_s'], 1e-9):.1f}x | "
-            f"{b['round_cpu_s'] / n['round_cpu_s']:.1f}x | {n['stress_per_s'] / b['stress_per_s']:.1f}x |"
+            f"{b['est_run_s'] / n['est_run_s']:.1f}x | {b.get('compile_cpu_s', nan) / max(n.get('compile_cpu_s', nan), 1e-9):.1f}x | "
+            f"{b.get('round_cpu_s', nan) / n.get('round_cpu_s', nan):.1f}x | {n['stress_per_s'] / b['stress_per_s']:.1f}x |"
         )
     return "\n".join(lines)
 
