@@ -133,6 +133,16 @@ class PushEpisode:
         )
         self._data0 = mjx.make_data(scene.mjx_model)
         self._mjx = mjx
+        # Compile-time structure (benchmarks/push/README.md, "Compile time"): the physics step,
+        # its forward-mode (jvp) version and the two episode functions are jitted once per
+        # episode object, so that every call site of an engine round (the samplers' value and
+        # gradient, the log-densities, the test set) reuses one traced and lowered function
+        # instead of tracing MJX's ~18,000-equation step again (30 s each on 2 cores).
+        self._step_jit = jax.jit(self._step)
+        self._step_jvp_jit = jax.jit(self._step_jvp)
+        self._outcome_jit = jax.jit(self._outcome, static_argnames="n_steps")
+        self._tangent_jit = jax.jit(self._outcome_and_tangent, static_argnames="n_steps")
+        self._host_fns: dict = {}
 
     # -- one step ----------------------------------------------------------------
     def control(self, m, d, t, z_push, force):
@@ -173,6 +183,12 @@ class PushEpisode:
 
     def step(self, state, inputs, t):
         """One step from ``state`` at time ``t``; returns the new state and the object's tilt."""
+        return self._step_jit(state, inputs, t)
+
+    def _step_jvp(self, state, inputs, t, d_state, d_inputs):
+        return jax.jvp(lambda s_, v_: self._step(s_, v_, t), (state, inputs), (d_state, d_inputs))
+
+    def _step(self, state, inputs, t):
         mjx = self._mjx
         z_push, force, obj = self._split(inputs)
         m = self.scene.object_model(obj)
@@ -214,6 +230,9 @@ class PushEpisode:
 
     def outcome(self, inputs, *, n_steps: int | None = None):
         """The outcome as a 2-vector ``(tilt, displacement)`` of ``inputs = (z, F, h, r, m, mu, h_com)``."""
+        return self._outcome_jit(jnp.asarray(inputs, jnp.float32), n_steps=n_steps)
+
+    def _outcome(self, inputs, n_steps=None):
         inputs = jnp.asarray(inputs, jnp.float32)
         out, _ = self.rollout(inputs[:2], ObjectParams(*inputs[2:7]), n_steps=n_steps)
         return jnp.stack([out.tilt, out.displacement])
@@ -224,7 +243,7 @@ class PushEpisode:
 
         def body(carry, t):
             s, ds, tilt_max, dtilt_max = carry
-            (s_new, tilt), (ds_new, dtilt) = jax.jvp(lambda s_, v_: self.step(s_, v_, t), (s, inputs), (ds, direction))
+            (s_new, tilt), (ds_new, dtilt) = self._step_jvp_jit(s, inputs, t, ds, direction)
             up = tilt > tilt_max
             return (s_new, ds_new, jnp.where(up, tilt, tilt_max), jnp.where(up, dtilt, dtilt_max)), None
 
@@ -249,28 +268,94 @@ class PushEpisode:
         inputs = jnp.asarray(inputs, jnp.float32)
         directions = jnp.asarray(directions, jnp.float32)
         lanes = jnp.broadcast_to(inputs, directions.shape)
-        values, tangents = jax.vmap(lambda v, e: self._outcome_and_tangent(v, e, n_steps))(lanes, directions)
+        values, tangents = jax.vmap(lambda v, e: self._tangent_jit(v, e, n_steps=n_steps))(lanes, directions)
         return values[0], tangents
+
+    # -- the episode as one separately compiled host call (SceneConfig.physics_call) -------
+    def uses_host_call(self) -> bool:
+        mode = self.scene.config.physics_call
+        if mode == "auto":
+            return jax.default_backend() == "cpu"
+        return mode == "host"
+
+    def _lanes_fn(self, n_steps):
+        """``fn(inputs (C, 7), directions (C, 7)) -> (outcomes (C, 2), tangents (C, 2))``, jitted once."""
+        key = ("lanes", n_steps)
+        fn = self._host_fns.get(key)
+        if fn is None:
+            fn = jax.jit(jax.vmap(lambda v, e: self._outcome_and_tangent(v, e, n_steps)))
+            self._host_fns[key] = fn
+        return fn
+
+    def host_lanes(self, inputs, directions, n_steps=None):
+        """NumPy: outcomes and tangents of ``(..., 7)`` input rows along ``(..., 7)`` directions.
+
+        The rows are run in chunks of ``physics_chunk`` lanes of one compiled function (the last
+        chunk padded by repeating its last row), whatever their number: every caller, whatever
+        its batch shape, shares one compile.
+        """
+        inputs = np.asarray(inputs, np.float32)
+        directions = np.broadcast_to(np.asarray(directions, np.float32), inputs.shape)
+        lead = inputs.shape[:-1]
+        a, d = inputs.reshape(-1, 7), directions.reshape(-1, 7)
+        n, c = a.shape[0], int(self.scene.config.physics_chunk)
+        fn = self._lanes_fn(n_steps)
+        vals, tans = [], []
+        for start in range(0, n, c):
+            ca, cd = a[start : start + c], d[start : start + c]
+            pad = c - ca.shape[0]
+            if pad:
+                ca = np.concatenate([ca, np.repeat(ca[-1:], pad, axis=0)])
+                cd = np.concatenate([cd, np.zeros((pad, 7), np.float32)])
+            v, t = fn(ca, cd)
+            vals.append(np.asarray(v)[: c - pad])
+            tans.append(np.asarray(t)[: c - pad])
+        if n == 0:
+            return np.zeros((*lead, 2), np.float32), np.zeros((*lead, 2), np.float32)
+        return np.concatenate(vals).reshape(*lead, 2), np.concatenate(tans).reshape(*lead, 2)
+
+    def _host_call(self, lanes, directions, n_steps):
+        shape = jax.ShapeDtypeStruct(lanes.shape[:-1] + (2,), jnp.float32)
+        return jax.pure_callback(
+            lambda a, e: tuple(self.host_lanes(a, e, n_steps)),
+            (shape, shape),
+            lanes,
+            directions,
+            vmap_method="broadcast_all",
+        )
 
     def outcome_vjp(self, n_steps: int | None = None):
         """:meth:`outcome` of ``(plan (2,), obj (5,))`` with a reverse-mode rule from forward mode.
 
         The backward pass multiplies the cotangent by the Jacobian computed in the forward pass
         (:meth:`outcome_and_tangents`). Only perturbed arguments get tangents: when the object is
-        a constant (repairing designs) two directions are propagated, else seven.
+        a constant (repairing designs) two directions are propagated, else seven. With the host
+        call (:meth:`uses_host_call`) the episode runs as one separately compiled function (the
+        primal through it too, with a zero direction).
         """
+        host = self.uses_host_call()
 
         @jax.custom_vjp
         def outcome(plan, obj):
-            return self.outcome(jnp.concatenate([plan, obj]), n_steps=n_steps)
+            v = jnp.concatenate([plan, obj])
+            if host:
+                values, _ = self._host_call(v[None], jnp.zeros((1, 7), jnp.float32), n_steps)
+                return values[0]
+            return self.outcome(v, n_steps=n_steps)
 
         def fwd(plan, obj):
             p, o = plan.value, obj.value
             eye = np.eye(7, dtype=np.float32)
             rows = ([0, 1] if plan.perturbed else []) + ([2, 3, 4, 5, 6] if obj.perturbed else [])
+            v = jnp.concatenate([p, o])
             if not rows:
-                return self.outcome(jnp.concatenate([p, o]), n_steps=n_steps), None
-            value, tangents = self.outcome_and_tangents(jnp.concatenate([p, o]), eye[rows], n_steps=n_steps)
+                return outcome(p, o), None
+            if host:
+                dirs = jnp.asarray(eye[rows])
+                values, tangents = self._host_call(jnp.broadcast_to(v, dirs.shape), dirs, n_steps)
+                value = values[0]
+            else:
+                value, tangents = self.outcome_and_tangents(v, eye[rows], n_steps=n_steps)
             return value, (tangents, plan.perturbed, obj.perturbed)
 
         def bwd(res, g):

@@ -77,6 +77,14 @@ class SceneConfig:
     initial_penetration: float = 2e-4
     torsional_friction: float = 0.005  # object-table, m
     rolling_friction: float = 0.0001  # object-table, m
+    # how the differentiable episode enters a compiled computation (benchmarks/push/README.md,
+    # "Compile time"): "host" runs it as one separately compiled function called back from the
+    # caller's computation (jax.pure_callback), in chunks of physics_chunk (plan, object,
+    # direction) lanes, so an engine round compiles the MJX episode once instead of once per call
+    # site (8 in a MALA round); "inline" traces it into the caller; "auto": host on CPU, inline
+    # on GPUs/TPUs.
+    physics_call: str = "auto"  # auto | host | inline
+    physics_chunk: int = 64  # lanes per call of the compiled episode (host mode; padded)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.timestep) and 0 < self.timestep <= 0.02):
@@ -96,6 +104,10 @@ class SceneConfig:
             raise ConfigError(f"push scene: tip_z must be in [0.015, 0.3] m; got {self.tip_z}")
         if self.gap < 0:
             raise ConfigError(f"push scene: gap must be >= 0; got {self.gap}")
+        if self.physics_call not in ("auto", "host", "inline"):
+            raise ConfigError(f"push scene: physics_call must be auto, host or inline; got {self.physics_call!r}")
+        if self.physics_chunk < 1:
+            raise ConfigError(f"push scene: physics_chunk must be >= 1; got {self.physics_chunk}")
 
 
 class ObjectParams(NamedTuple):

@@ -17,6 +17,7 @@ two outcomes.
 from __future__ import annotations
 
 import functools
+import os
 import time
 from typing import Any
 
@@ -75,8 +76,61 @@ def mjx_outcomes(setup: PushSetup, plans_: np.ndarray, ys: np.ndarray, batch: in
     return Outcome(tilt=res[:, 0], displacement=res[:, 1])
 
 
-def cpu_outcomes(setup: PushSetup, plans_by_design: list[np.ndarray], ys: np.ndarray, settings: CpuSettings) -> list[Outcome]:
-    """CPU outcomes: one compiled model per object, shared by every design."""
+def validation_workers(n: int) -> int:
+    """Worker processes for ``n`` CPU episodes: ``MJX_ROBUST_VALIDATE_WORKERS``, else one per core,
+    at most one per 25 objects (a worker builds the scene first, a few seconds)."""
+    env = os.environ.get("MJX_ROBUST_VALIDATE_WORKERS")
+    if env is not None:
+        try:
+            want = int(env)
+        except ValueError:
+            raise ConfigError(f"MJX_ROBUST_VALIDATE_WORKERS must be an integer; got {env!r}") from None
+    else:
+        want = os.cpu_count() or 1
+    return max(1, min(want, n // 25))
+
+
+def _worker_init() -> None:
+    # the workers only run CPU MuJoCo (and build the scene): keep JAX off any accelerator
+    jax.config.update("jax_platforms", "cpu")
+
+
+def _cpu_chunk(params, plans_by_design, ys, settings):
+    return _cpu_outcomes_serial(make_push(params), plans_by_design, ys, settings)
+
+
+def cpu_outcomes(
+    setup: PushSetup, plans_by_design: list[np.ndarray], ys: np.ndarray, settings: CpuSettings, workers: int | None = None
+) -> list[Outcome]:
+    """CPU outcomes: one compiled model per object, shared by every design.
+
+    The objects are split over ``workers`` processes (default :func:`validation_workers`); the
+    episodes are independent and deterministic, so the result does not depend on the split.
+    """
+    workers = validation_workers(ys.shape[0]) if workers is None else max(1, int(workers))
+    if workers == 1:
+        return _cpu_outcomes_serial(setup, plans_by_design, ys, settings)
+    import concurrent.futures
+    import multiprocessing
+
+    bounds = np.linspace(0, ys.shape[0], workers + 1).astype(int)
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = [
+            pool.submit(_cpu_chunk, setup.params, [pl[a:b] for pl in plans_by_design], ys[a:b], settings)
+            for a, b in zip(bounds[:-1], bounds[1:])
+        ]
+        parts = [f.result() for f in futures]
+    return [
+        Outcome(
+            tilt=np.concatenate([part[j].tilt for part in parts]),
+            displacement=np.concatenate([part[j].displacement for part in parts]),
+        )
+        for j in range(len(plans_by_design))
+    ]
+
+
+def _cpu_outcomes_serial(setup: PushSetup, plans_by_design: list[np.ndarray], ys: np.ndarray, settings: CpuSettings) -> list[Outcome]:
     ep = setup.episode
     tilts = np.zeros((len(plans_by_design), ys.shape[0]))
     disps = np.zeros_like(tilts)
@@ -111,6 +165,16 @@ def compare(setup: PushSetup, cpu: Outcome, mjx: Outcome) -> dict[str, Any]:
         "cpu": {**_rates(c_cpu), "cost_mean": float(np.mean(j_cpu))},
         "mjx": {**_rates(c_mjx), "cost_mean": float(np.mean(j_mjx))},
         "class_agreement": float(np.mean(c_cpu == c_mjx)),
+        # per class that occurs: P(MJX says c | CPU says c) and P(CPU says c | MJX says c)
+        "class_agreement_per_class": {
+            name: {
+                "cpu_count": int(np.sum(c_cpu == c)),
+                "mjx_count": int(np.sum(c_mjx == c)),
+                "given_cpu": float(np.mean(c_mjx[c_cpu == c] == c)) if np.any(c_cpu == c) else None,
+                "given_mjx": float(np.mean(c_cpu[c_mjx == c] == c)) if np.any(c_mjx == c) else None,
+            }
+            for c, name in enumerate(OUTCOMES)
+        },
         "failure_agreement": float(np.mean((c_cpu != 0) == (c_mjx != 0))),
         "confusion_cpu_rows_mjx_cols": {"labels": list(OUTCOMES), "counts": confusion.tolist()},
         "displacement_abs_diff_m": {
@@ -169,6 +233,7 @@ def validate_designs(setup: PushSetup, designs: dict[str, Any], n: int, seed: in
         "mjx_seconds": t_mjx,
         "cpu_seconds": t_cpu,
         "cpu_mjx_settings_seconds": t_like,
+        "cpu_workers": validation_workers(n),
     }
     task = setup.episode.task
     for k, pl, c, m, cl in zip(names, plan_list, cpu, mjx, cpu_like):
