@@ -10,10 +10,12 @@
 #   NO_WHEELS=1  do not install the wheel bundle .whl/ (use this Python's packages)
 #   PY         the Python (default python3)
 #   BUDGET_S   seconds after which no new part starts (default 530); every part also has its own timeout
+#   SCENARIOS  the pure-JAX scenarios besides f16-gcas to stress-test (default: all six; SMOKE: two)
 #
 # Three lanes run at the same time (the GPU has memory for all; XLA_PYTHON_CLIENT_PREALLOCATE=false):
 #   P (GPU, MJX): push-franka paper-size MALA run, then DR run (K=10, M=10, n_x=n_y=10, seed 0,
-#                 --no-record), then scripts/bench_push.py at batch 1..4096, forward and gradients;
+#                 --no-record), then scripts/bench_push.py at batch 1..4096, forward and gradients,
+#                 then (if time is left) the MALA run again with the episode as a host call;
 #   V (CPU):      CPU MuJoCo validation of each push run on 1,000 fresh objects (worker processes),
 #                 started as soon as that run has finished;
 #   J (GPU, pure JAX): f16-gcas full run (mala, seed 0), then for each pure-JAX scenario a small
@@ -35,6 +37,9 @@ T0=$(date +%s)
 : > "$OUT/timings.jsonl"
 
 # -- environment ---------------------------------------------------------------------------
+# GPU compile time: no autotuning of the many tiny matmuls; no TF32 in the physics
+export GPU_ENV_XLA_FLAGS=${GPU_ENV_XLA_FLAGS:---xla_gpu_autotune_level=0}
+export JAX_DEFAULT_MATMUL_PRECISION=${JAX_DEFAULT_MATMUL_PRECISION:-highest}
 {
   echo "start $(date -u +%FT%TZ) on $(hostname), commit $(git -C "$REPO" rev-parse --short HEAD 2>/dev/null || echo unknown)"
   echo "SMOKE=$SMOKE NO_WHEELS=${NO_WHEELS:-0} BUDGET_S=$BUDGET_S nproc=$(nproc)"
@@ -51,6 +56,9 @@ cat "$OUT/logs/env.log"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 (nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "no GPU (nvidia-smi absent)") > "$OUT/device.txt"
 CLI=("$PY" -m mjx_robust.cli)
+# CPU MuJoCo validation workers: leave 4 cores to the GPU lanes (XLA's GPU compiles run on the CPU)
+NCPU=$(nproc)
+export MJX_ROBUST_VALIDATE_WORKERS=${MJX_ROBUST_VALIDATE_WORKERS:-$((NCPU > 6 ? NCPU - 4 : 2))}
 
 left() { echo $((BUDGET_S - ($(date +%s) - T0))); }
 
@@ -84,18 +92,22 @@ PY
 if [ "$SMOKE" = 1 ]; then
   PUSH_SET=(--set rounds=2 --set substeps=2 --set n_designs=2 --set n_failures=2 --set test_samples=4
             --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0 --set before_rounds=0)
-  F16_SET=(--set rounds=2 --set substeps=2 --set n_designs=4 --set n_failures=4 --set test_samples=16)
-  SMALL_SET=(--set rounds=2 --set substeps=2 --set n_designs=4 --set n_failures=4 --set test_samples=16)
+  F16_SET=(--set rounds=2 --set quench_rounds=0 --set substeps=2 --set n_designs=4 --set n_failures=4 --set test_samples=16)
+  SMALL_SET=(--set rounds=2 --set quench_rounds=0 --set substeps=2 --set n_designs=4 --set n_failures=4 --set test_samples=16)
+  # on a (shared, slow) CPU: the processes share compiled episodes through JAX's persistent cache
+  export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-${TMPDIR:-/tmp}/gpu_push_smoke_jax_cache}
   VAL_N=8; STRESS_N=2000
   BENCH=(--sizes 1,2 --grad-sizes 1,2 --repeats 1 --cpu-episodes 1 --budget-s 60)
-  T_MALA=400; T_DR=300; T_VAL=300; T_BENCH=300; T_F16=300; T_SMALL=200; T_STRESS=120
+  T_MALA=900; T_DR=600; T_VAL=300; T_BENCH=300; T_F16=400; T_SMALL=300; T_STRESS=200
+  SCENARIOS=${SCENARIOS:-search-6v10 grid-14}
 else
   PUSH_SET=()
   F16_SET=()
-  SMALL_SET=(--set rounds=2)
+  SMALL_SET=(--set rounds=2 --set quench_rounds=0)  # a design to stress-test, not a result
   VAL_N=1000; STRESS_N=100000
   BENCH=(--sizes 1,16,256,1024,4096 --grad-sizes 1,64,1024,4096 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 120)
   T_MALA=240; T_DR=180; T_VAL=300; T_BENCH=200; T_F16=120; T_SMALL=90; T_STRESS=60
+  SCENARIOS=${SCENARIOS:-search-6v10 search-12v20 formation-5 formation-10 grid-14 grid-57}
 fi
 
 # -- lane P (push on the GPU) and lane V (CPU validation) ------------------------------------
@@ -111,6 +123,13 @@ lane_push() {
     fi
   done
   timed push_bench "$T_BENCH" "$PY" scripts/bench_push.py "${BENCH[@]}" --out "$OUT/bench"
+  # the episode as one separately compiled host call on the GPU too (scene.physics_call=host;
+  # "auto" inlines it on GPUs): one MJX compile per run instead of one per call site. It may
+  # deadlock on a GPU (a callback that launches GPU work); the timeout bounds it.
+  if [ "$(left)" -ge 150 ]; then
+    timed push_run_mala_hostcall "$T_DR" "${CLI[@]}" run push-franka --method mala --seed 0 --out "$OUT/runs/push-franka-mala-hostcall-s0" \
+      --no-record --quiet --set physics_call=host --set physics_chunk=1024 "${PUSH_SET[@]}"
+  fi
   wait
 }
 
@@ -119,7 +138,7 @@ lane_jax() {
   timed f16_full_run "$T_F16" "${CLI[@]}" run f16-gcas --method mala --seed 0 --out "$OUT/runs/f16-gcas-mala-s0" --no-record --quiet "${F16_SET[@]}"
   timed stress_f16-gcas "$T_STRESS" "${CLI[@]}" stress-test "$OUT/runs/f16-gcas-mala-s0" --samples $STRESS_N
   local s
-  for s in search-6v10 search-12v20 formation-5 formation-10 grid-14 grid-57; do
+  for s in $SCENARIOS; do
     timed "small_run_$s" "$T_SMALL" "${CLI[@]}" run $s --method mala --seed 0 --out "$OUT/runs/$s-small" --no-record --quiet "${SMALL_SET[@]}"
     if [ -f "$OUT/runs/$s-small/summary.json" ]; then
       timed "stress_$s" "$T_STRESS" "${CLI[@]}" stress-test "$OUT/runs/$s-small" --samples $STRESS_N

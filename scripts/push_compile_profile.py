@@ -9,6 +9,8 @@ module) are counted. Cases (``--cases``, comma-separated):
 * ``primal``: the batched episode's outcome (``--batch`` episodes);
 * ``grad2`` / ``grad7``: the batched value and gradient of the cost w.r.t. the design only
   (2 forward-mode directions) / w.r.t. design and object (7 directions);
+* ``lanes``: the host call's compiled episode (``physics_call=host``: ``physics_chunk`` lanes of
+  value and one tangent), the only MJX compile of a round in that mode;
 * ``round``: the engine's whole round (``Engine._round``) at ``--round-size`` K,M,n (MALA,
   the scenario's defaults otherwise).
 
@@ -44,19 +46,20 @@ def _count_stablehlo(text: str) -> int:
     return sum(1 for line in text.splitlines() if "= stablehlo." in line or "stablehlo.while" in line)
 
 
-def profile(name, fn, args, extra=None):
+def profile(name, fn, args, extra=None, run=True):
     t0 = time.perf_counter()
-    traced = jax.jit(fn).trace(*args)
+    traced = (fn if hasattr(fn, "trace") else jax.jit(fn)).trace(*args)
     t1 = time.perf_counter()
     lowered = traced.lower()
     t2 = time.perf_counter()
     compiled = lowered.compile()
     t3 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    t4 = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    t5 = time.perf_counter()
-    del out
+    t4 = t5 = t3
+    if run:
+        jax.block_until_ready(compiled(*args))
+        t4 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        t5 = time.perf_counter()
     try:
         hlo_after = _count_ops(compiled.as_text())
     except Exception:  # pragma: no cover - as_text may be unavailable
@@ -66,8 +69,8 @@ def profile(name, fn, args, extra=None):
         "trace_s": round(t1 - t0, 2),
         "lower_s": round(t2 - t1, 2),
         "compile_s": round(t3 - t2, 2),
-        "first_run_s": round(t4 - t3, 3),
-        "run_s": round(t5 - t4, 3),
+        "first_run_s": round(t4 - t3, 3) if run else None,
+        "run_s": round(t5 - t4, 3) if run else None,
         "jaxpr_eqns": len(traced.jaxpr.eqns) if hasattr(traced, "jaxpr") else None,
         "stablehlo_ops": _count_stablehlo(lowered.as_text()),
         "hlo_ops_optimized": hlo_after,
@@ -86,6 +89,7 @@ def main(argv=None) -> int:
     ap.add_argument("--round-size", default="10,10,10", help="K,M,n for the round case")
     ap.add_argument("--round-method", default="mala")
     ap.add_argument("--set", action="append", default=[], help="scenario override key=value")
+    ap.add_argument("--no-run", dest="run", action="store_false", help="compile only (no executions)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
 
@@ -129,6 +133,11 @@ def main(argv=None) -> int:
                     argnums = 0 if case == "grad2" else (0, 1)
                     fn = jax.vmap(jax.value_and_grad(cost, argnums=argnums))
                     rows.append(profile(case, fn, (xs, ys), extra))
+                elif case == "lanes":  # the host call's compiled episode (physics_call=host)
+                    c = setup.scene.config.physics_chunk
+                    lanes = jnp.tile(inputs[:1], (c, 1))
+                    dirs = jnp.tile(jnp.eye(7, dtype=jnp.float32)[:1], (c, 1))
+                    rows.append(profile("lanes", ep._lanes_fn(n_steps), (lanes, dirs), {**extra, "chunk": c}, run=args.run))
                 elif case == "round":
                     k_, m_, n_ = (int(v) for v in args.round_size.split(","))
                     cfg = RunConfig(
@@ -145,7 +154,8 @@ def main(argv=None) -> int:
                     state = eng.init(key)
                     test_ys = eng.test_set(key)
                     rargs = (state, *eng.round_inputs(key, 0), test_ys)
-                    rows.append(profile("round", eng._round, rargs, {**extra, "K_M_n": args.round_size, "method": args.round_method}))
+                    info = {**extra, "K_M_n": args.round_size, "method": args.round_method, "host_call": ep.uses_host_call()}
+                    rows.append(profile("round", eng._round, rargs, info, run=args.run))
                 else:
                     raise SystemExit(f"unknown case {case}")
     if args.out:

@@ -20,6 +20,7 @@ import numpy as np
 TARGETS = {
     "push_run_mala": ("push-franka MALA paper size, whole run", 180.0),
     "push_run_dr": ("push-franka DR paper size, whole run", 180.0),
+    "push_run_mala_hostcall": ("push-franka MALA paper size, episode as one host call (physics_call=host)", 180.0),
     "f16_full_run": ("f16-gcas full run (K=100, M=5, n=10)", 60.0),
 }
 

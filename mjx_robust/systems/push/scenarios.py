@@ -164,10 +164,10 @@ SCENARIOS = [
         record=_record,
         validate=_validate,
         smoke={
-            # DR compiles one design kernel and no failure kernels: the MALA smoke round (four
-            # kernels around the MJX episode) took 748 s of XLA:CPU compilation on 2 cores.
-            # MALA on push-franka is exercised by tests/test_push.py's gradients and by the runs.
-            "method": "dr",
+            # MALA, the paper's method: on CPU the episode is one host call (scene.physics_call),
+            # compiled once per process and shared with the contract test's cost-and-gradient
+            # check (same episode, same chunk), so the smoke round compiles no MJX code of its
+            # own (it was 748 s of XLA:CPU compilation with the episode inlined at 8 call sites)
             "t_descend": 0.02,
             "t_push": 0.03,
             "t_coast": 0.0,
