@@ -98,7 +98,8 @@ def main(argv=None) -> int:
             checks.append({"target": what, "limit_s": limit, "status": "missing"})
             continue
         ok = t["rc"] == 0 and t["wall_s"] <= limit
-        checks.append({"target": what, "limit_s": limit, "measured_s": t["wall_s"], "rc": t["rc"], "status": "met" if ok else "not met"})
+        status = "met" if ok else ("not met (stopped by its timeout)" if t.get("timed_out") else f"not met (rc {t['rc']})")
+        checks.append({"target": what, "limit_s": limit, "measured_s": t["wall_s"], "rc": t["rc"], "status": status})
     for name, t in by_name.items():
         if name.startswith("stress_") and "wall_s" in t:
             run = runs.get(name[len("stress_") :] + ("-mala-s0" if name == "stress_f16-gcas" else "-small"), {})

@@ -67,11 +67,11 @@ def main(argv=None) -> int:
         [
             pol.z_max - pol.z_min,
             pol.f_max - pol.f_min,
-            p["height_high"] - p["height_low"],
-            p["radius_high"] - p["radius_low"],
-            p["mass_high"] - p["mass_low"],
-            p["friction_high"] - p["friction_low"],
-            0.8 * p["height_high"],
+            p.objects.height[1] - p.objects.height[0],
+            p.objects.radius[1] - p.objects.radius[0],
+            p.objects.mass[1] - p.objects.mass[0],
+            p.objects.friction[1] - p.objects.friction[0],
+            (p.objects.com[1] - p.objects.com[0]) * p.objects.height[1],
         ],
         np.float32,
     )

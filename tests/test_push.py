@@ -1,9 +1,9 @@
 """push-franka: the MJX scene against CPU MuJoCo, its gradients, validation and recording.
 
 Compile budget: two compiled MJX functions for the whole module (a batched forward rollout
-that keeps the trajectory, and a batched value-and-gradient of the cost), each built once by a
-module-scoped fixture. The episode used here lasts 2 s (200 steps of 10 ms) so that the
-rollout comparison covers 200 steps.
+that keeps the trajectory, and the episode's lanes of value and tangent that the cost's
+gradient calls on CPU, ``scene.physics_call``), each compiled once. The episode used here lasts
+2 s (200 steps of 10 ms) so that the rollout comparison covers 200 steps.
 """
 
 from __future__ import annotations
@@ -189,6 +189,29 @@ def test_cost_gradients_are_finite_for_random_objects_and_policies(cost_grads):
     # the object's parameters and the policy's weights matter to the cost somewhere in the batch
     assert np.any(np.abs(gy[:, :5]) > 1e-6)
     assert np.any(np.abs(np.asarray(gx["w3"])) > 1e-6)
+
+
+def test_host_lanes_chunking_keeps_rows_and_tangents_are_linear(setup, cost_grads):
+    """The host call's chunking (64 lanes, last chunk padded) returns each row's own result.
+
+    The same 4 (plan, object) rows alone and repeated 17 times (68 rows: two chunks, the second
+    padded) give the same outcomes and tangents, in the caller's shape; doubling a direction
+    doubles the tangent (forward mode is linear). Uses the lanes the cost's gradient compiled.
+    """
+    ep = setup.episode
+    assert ep.uses_host_call()  # CPU: the episode is one separately compiled function
+    rng = np.random.default_rng(0)
+    dirs = rng.normal(size=CASES.shape).astype(np.float32)
+    v1, t1 = ep.host_lanes(CASES, dirs)
+    big_in = np.broadcast_to(CASES, (17, *CASES.shape))
+    big_dir = np.broadcast_to(dirs, (17, *CASES.shape)).copy()
+    big_dir[16] *= 2.0
+    v2, t2 = ep.host_lanes(big_in, big_dir)
+    assert v1.shape == t1.shape == (4, 2) and v2.shape == t2.shape == (17, 4, 2)
+    np.testing.assert_allclose(v2[0], v1, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(v2[16], v1, rtol=1e-5, atol=1e-6)  # rows 64-67: the padded chunk
+    np.testing.assert_allclose(t2[0], t1, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(t2[16], 2.0 * t1, rtol=1e-4, atol=1e-6)
 
 
 def _theil_sen(x, y):
