@@ -320,13 +320,13 @@ def test_bad_parameters_raise_config_errors():
             make_push(bad)
 
 
-def test_object_prior_samples_stay_in_the_paper_ranges():
+def test_object_prior_samples_stay_in_their_ranges():
     from mjx_robust.systems.push.policy import ObjectPrior
 
     prior = ObjectPrior()
     ys = np.asarray(jax.vmap(prior.sample)(jax.random.split(jax.random.key(1), 4000)))
     h, r, m, mu, h_com, h_obs, r_obs = ys.T
-    assert h.min() >= 0.1 and h.max() <= 0.2 and r.min() >= 0.1 and r.max() <= 0.25
+    assert h.min() >= 0.1 and h.max() <= 0.2 and r.min() >= 0.05 and r.max() <= 0.15  # r: see ObjectPrior.radius
     assert m.min() >= 0.1 and m.max() <= 1.0 and mu.min() >= 0.1 and mu.max() <= 1.0
     frac = h_com / h
     assert frac.min() >= 0.1 and frac.max() <= 0.9

@@ -8,7 +8,9 @@ feasible plan box: ``z = z_min + (z_max - z_min) sigmoid(o_0)``, ``F = F_min + (
 sigmoid(o_1)``.
 
 Exogenous ``y`` (dim 7): ``(h, r, m, mu, h_com, h_obs, r_obs)`` with the paper's priors by
-default: ``h ~ U(0.1, 0.2)`` m, ``r ~ U(0.1, 0.25)`` m, ``m ~ U(0.1, 1)`` kg,
+default except the radius: ``h ~ U(0.1, 0.2)`` m, ``r ~ U(0.05, 0.15)`` m (the paper: U(0.1, 0.25),
+under which no prior design ever tipped an object; ``--set radius=0.1,0.25`` restores it, see
+models/README.md), ``m ~ U(0.1, 1)`` kg,
 ``mu ~ U(0.1, 1)``, ``h_com ~ U(0.1 h, 0.9 h)``, ``h_obs ~ N(h, 0.1)``, ``r_obs ~ N(r, 0.1)``.
 The uniform factors use log-sigmoid walls (as :class:`mjx_robust.priors.SmoothUniform`), the
 centre-of-mass wall moves with ``h``.
@@ -85,7 +87,10 @@ class ObjectPrior:
     the push scenario's object parameters (ranges as ``(low, high)``)."""
 
     height: tuple[float, float] = (0.1, 0.2)  # m
-    radius: tuple[float, float] = (0.1, 0.25)  # m
+    # m; the paper's U(0.1, 0.25) gives squat drums that never tipped (0 of 3,000 CPU validation
+    # episodes, 0 of 192 here): with U(0.05, 0.15) prior designs tip 6-11 % of the objects on both
+    # back ends (scripts/push_tipping.py, benchmarks/push/README.md "Tipping")
+    radius: tuple[float, float] = (0.05, 0.15)
     mass: tuple[float, float] = (0.1, 1.0)  # kg
     friction: tuple[float, float] = (0.1, 1.0)
     com: tuple[float, float] = (0.1, 0.9)  # centre-of-mass height, fraction of h
