@@ -1,9 +1,9 @@
 """push-franka: the MJX scene against CPU MuJoCo, its gradients, validation and recording.
 
 Compile budget: two compiled MJX functions for the whole module (a batched forward rollout
-that keeps the trajectory, and a batched value-and-gradient of the cost), each built once by a
-module-scoped fixture. The episode used here lasts 2 s (200 steps of 10 ms) so that the
-rollout comparison covers 200 steps.
+that keeps the trajectory, and the episode's lanes of value and tangent that the cost's
+gradient calls on CPU, ``scene.physics_call``), each compiled once. The episode used here lasts
+2 s (200 steps of 10 ms) so that the rollout comparison covers 200 steps.
 """
 
 from __future__ import annotations
@@ -191,6 +191,29 @@ def test_cost_gradients_are_finite_for_random_objects_and_policies(cost_grads):
     assert np.any(np.abs(np.asarray(gx["w3"])) > 1e-6)
 
 
+def test_host_lanes_chunking_keeps_rows_and_tangents_are_linear(setup, cost_grads):
+    """The host call's chunking (64 lanes, last chunk padded) returns each row's own result.
+
+    The same 4 (plan, object) rows alone and repeated 17 times (68 rows: two chunks, the second
+    padded) give the same outcomes and tangents, in the caller's shape; doubling a direction
+    doubles the tangent (forward mode is linear). Uses the lanes the cost's gradient compiled.
+    """
+    ep = setup.episode
+    assert ep.uses_host_call()  # CPU: the episode is one separately compiled function
+    rng = np.random.default_rng(0)
+    dirs = rng.normal(size=CASES.shape).astype(np.float32)
+    v1, t1 = ep.host_lanes(CASES, dirs)
+    big_in = np.broadcast_to(CASES, (17, *CASES.shape))
+    big_dir = np.broadcast_to(dirs, (17, *CASES.shape)).copy()
+    big_dir[16] *= 2.0
+    v2, t2 = ep.host_lanes(big_in, big_dir)
+    assert v1.shape == t1.shape == (4, 2) and v2.shape == t2.shape == (17, 4, 2)
+    np.testing.assert_allclose(v2[0], v1, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(v2[16], v1, rtol=1e-5, atol=1e-6)  # rows 64-67: the padded chunk
+    np.testing.assert_allclose(t2[0], t1, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(t2[16], 2.0 * t1, rtol=1e-4, atol=1e-6)
+
+
 def _theil_sen(x, y):
     i, k = np.triu_indices(len(x), 1)
     return float(np.median((y[k] - y[i]) / (x[k] - x[i])))
@@ -297,13 +320,13 @@ def test_bad_parameters_raise_config_errors():
             make_push(bad)
 
 
-def test_object_prior_samples_stay_in_the_paper_ranges():
+def test_object_prior_samples_stay_in_their_ranges():
     from mjx_robust.systems.push.policy import ObjectPrior
 
     prior = ObjectPrior()
     ys = np.asarray(jax.vmap(prior.sample)(jax.random.split(jax.random.key(1), 4000)))
     h, r, m, mu, h_com, h_obs, r_obs = ys.T
-    assert h.min() >= 0.1 and h.max() <= 0.2 and r.min() >= 0.1 and r.max() <= 0.25
+    assert h.min() >= 0.1 and h.max() <= 0.2 and r.min() >= 0.05 and r.max() <= 0.15  # r: see ObjectPrior.radius
     assert m.min() >= 0.1 and m.max() <= 1.0 and mu.min() >= 0.1 and mu.max() <= 1.0
     frac = h_com / h
     assert frac.min() >= 0.1 and frac.max() <= 0.9
