@@ -694,7 +694,7 @@ def _reference_modes(scenario: Scenario, folder: RunFolder, design, artifacts):
         est = io.read_json(folder.estimate)
         arrays = io.read_npz(stored)
         if "failure_costs" in arrays and arrays["failure_costs"].size:
-            samples = io.unflatten_tree(arrays, "failures", problem.failure_shape())
+            samples = io.unflatten_tree(arrays, "failures", problem.failure_shape(), lead=io._lead(arrays, "failures"), where=stored)
             _, generic, by_sig = failure_modes_report(
                 scenario,
                 design,

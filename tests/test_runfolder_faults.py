@@ -90,7 +90,11 @@ def _strip(d: dict) -> dict:
 
 
 def _stress_view(path: Path) -> dict:
-    return {k: v for k, v in io.read_json(path).items() if k not in ("wall_time_s", "device")}
+    """The stress test's results without its timings and device (top level and the failure-mode pass)."""
+    view = {k: v for k, v in io.read_json(path).items() if k not in ("wall_time_s", "device")}
+    if isinstance(view.get("failure_modes"), dict):
+        view["failure_modes"] = {k: v for k, v in view["failure_modes"].items() if k != "wall_time_s"}
+    return view
 
 
 def _arrays_equal(a: Path, b: Path, skip=("wall_time",)) -> bool:
