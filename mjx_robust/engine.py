@@ -480,14 +480,16 @@ class Engine:
         # Round k+1 is dispatched before round k's history row is read back and its callback
         # (the checkpoint) runs, so the host's work overlaps the next round's computation.
         # A row's wall_time is the time between the completions of consecutive rounds
-        # (round 0: from the start, compile included).
+        # (round 0: from the start, compile included). A round whose dispatch returns only once
+        # it has run (a host callback inside, e.g. push-franka's episode on CPU) is seen ready
+        # before the next dispatch, and its completion is taken then, not after the next round.
         last_done = time.perf_counter()
         pending = None
 
-        def finish(k, done_state, diag) -> None:
+        def finish(k, done_state, diag, done_at) -> None:
             nonlocal last_done
             row = {name: float(v) for name, v in sharding.to_host(diag).items()}
-            now = time.perf_counter()
+            now = time.perf_counter() if done_at is None else done_at
             row["round"] = float(k + 1)
             row["wall_time"] = now - last_done
             last_done = now
@@ -497,10 +499,12 @@ class Engine:
                 callback(k, done_state, hist)
 
         for k in range(start_round, self.config.rounds):
+            if pending is not None and _is_ready(pending[2]):
+                pending = (*pending[:3], time.perf_counter())
             state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys)
             if pending is not None:
                 finish(*pending)
-            pending = (k, state, diag)
+            pending = (k, state, diag, None)
         if pending is not None:
             finish(*pending)
         host = sharding.to_host(state)
@@ -517,6 +521,14 @@ class Engine:
             state=host,
             rounds_done=self.config.rounds,
         )
+
+
+def _is_ready(tree) -> bool:
+    """Whether every array of ``tree`` has been computed (False where that cannot be asked)."""
+    try:
+        return all(leaf.is_ready() for leaf in jax.tree.leaves(tree))
+    except AttributeError:
+        return False
 
 
 def _config(config: RunConfig | None, overrides: dict[str, Any]) -> RunConfig:

@@ -234,3 +234,28 @@ def test_bad_inputs_raise_clear_errors():
         mr.scenarios.load("toy-gaussian", bogus=1)
     with pytest.raises(mr.ProblemError, match="high > low"):
         mr.priors.SmoothUniform(1.0, 0.0, (2,))
+
+
+def test_round_wall_times_with_a_host_callback_belong_to_their_rounds():
+    """A cost with a host callback makes each round's dispatch return only once the round has run:
+    each history row must still time its own round (before the fix the rows were shifted by one,
+    the first holding two rounds and the last about 0 s)."""
+    import time
+
+    def slow_identity(v):
+        time.sleep(0.02)
+        return v
+
+    def cost(x, y):
+        s = jax.pure_callback(slow_identity, jax.ShapeDtypeStruct(x.shape, x.dtype), x, vmap_method="broadcast_all")
+        return jnp.sum((s - y) ** 2)
+
+    problem = mr.Problem(cost=cost, design_prior=mr.priors.Normal(0.0, 1.0, (2,)), failure_prior=mr.priors.Normal(0.0, 1.0, (2,)))
+    result = mr.predict_and_repair(
+        problem, jax.random.key(0), rounds=4, substeps=2, method="rmh", n_designs=4, n_failures=4, test_samples=8
+    )
+    wall = np.asarray(result.history["wall_time"])
+    steady = wall[1:]
+    # every round calls the callback at least (substeps + 1) times per population: >= 0.1 s
+    assert steady.min() >= 0.1, wall
+    assert steady.max() < 3 * steady.min(), wall  # the steady rounds are alike: none holds two rounds
