@@ -128,15 +128,18 @@ def _cmd_stress(args) -> int:
     report = stress_test_run(
         args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices, before=not args.no_before, modes=not args.no_modes
     )
+    # quantiles are None where non-finite costs (e.g. power flows without a solution) reach them
     obs = report["observed"]
-    line = f"stress test ({report['samples']} samples): observed q50 {obs['q50']:.4g} q99 {obs['q99']:.4g} max {obs['max']:.4g}"
+    line = f"stress test ({report['samples']} samples): observed q50 {_g(obs, 'q50')} q99 {_g(obs, 'q99')} max {_g(obs, 'max')}"
+    if report.get("nonfinite"):
+        line += f" ({report['nonfinite']} non-finite)"
     if "predicted" in report:
-        line += f"; predicted worst {report['predicted']['max']:.4g}; P(worse than predicted) {report['p_worse_than_predicted']:.4g}"
+        line += f"; predicted worst {_g(report['predicted'], 'max')}; P(worse than predicted) {_g(report, 'p_worse_than_predicted')}"
     if "failure_rate" in report:
         lo, hi = report["failure_rate_ci95"]
-        line += f"; failure rate {report['failure_rate']:.4g} [{lo:.4g}, {hi:.4g}]"
+        line += f"; failure rate {_g(report, 'failure_rate')} [{lo:.4g}, {hi:.4g}]"
         if "failure_rate" in report.get("before_repair", {}):
-            line += f" (before repair {report['before_repair']['failure_rate']:.4g})"
+            line += f" (before repair {_g(report['before_repair'], 'failure_rate')})"
     fm = report.get("failure_modes", {})
     if fm.get("available") and fm.get("failures"):
         line += f"; failures by mode {fm['generic']['counts']} (+{fm['generic']['unmatched']} unlike any mode)"

@@ -280,3 +280,24 @@ def test_wilson_interval():
     assert lo == 0.0 and 0.03 < hi < 0.04
     lo, hi = wilson_interval(50, 100)
     assert lo == pytest.approx(0.4038, abs=1e-3) and hi == pytest.approx(0.5962, abs=1e-3)
+
+
+def test_stress_test_line_survives_non_finite_quantiles(monkeypatch, capsys, tmp_path):
+    """A stress test whose upper quantiles are non-finite (stored as JSON null; grid power flows
+    without a solution) is printed, not a TypeError traceback."""
+    import mjx_robust.runner as runner_module
+
+    report = {
+        "samples": 20000,
+        "nonfinite": 43,
+        "observed": {"q50": 10.3, "q99": 28.8, "max": None},
+        "predicted": {"max": 17.8},
+        "p_worse_than_predicted": 0.0198,
+        "failure_rate": 1.0,
+        "failure_rate_ci95": [0.9998, 1.0],
+        "before_repair": {"failure_rate": 1.0},
+    }
+    monkeypatch.setattr(runner_module, "stress_test_run", lambda *a, **k: report)
+    assert main(["stress-test", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "max inf (43 non-finite)" in out and "failure rate 1 [0.9998, 1]" in out
