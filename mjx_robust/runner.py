@@ -26,7 +26,7 @@ from mjx_robust.engine import HISTORY_KEYS, Engine, RunResult
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
 from mjx_robust.scenarios import Artifacts, Scenario, import_plugins, load
-from mjx_robust.stress import stress_test
+from mjx_robust.stress import stress_costs, stress_test
 
 __all__ = [
     "run_scenario",
@@ -384,7 +384,7 @@ def stress_test_run(
 
     With ``before`` the initial design (before repair) is tested on the same samples too.
     With ``modes`` each observed failure is assigned to a failure mode
-    (:func:`observed_failure_modes`, ``failure_modes``; a second pass over the samples).
+    (:func:`observed_failure_modes`, ``failure_modes``; the samples are evaluated once for both).
     """
     if samples is not None and int(samples) < 1:
         raise ConfigError(f"--samples must be >= 1; got {samples}")
@@ -407,8 +407,17 @@ def stress_test_run(
     count = sharding.resolve_device_count(devices, ())  # batches are padded to a multiple of the count
     mesh = sharding.make_mesh(count)
     spec = sharding.chain_sharding(mesh) if mesh is not None else None
+    evaluated = stress_costs(problem, design, key, n, batch or cfg.stress_batch, spec)
     report = stress_test(
-        problem, design, key, n=n, batch=batch or cfg.stress_batch, predicted_failures=failures, baseline_design=initial, sharding=spec
+        problem,
+        design,
+        key,
+        n=n,
+        batch=batch or cfg.stress_batch,
+        predicted_failures=failures,
+        baseline_design=initial,
+        sharding=spec,
+        evaluated=evaluated,
     )
     report.update(
         {
@@ -422,7 +431,9 @@ def stress_test_run(
     )
     if modes and problem.defines_failure:
         t1 = time.perf_counter()
-        report["failure_modes"] = observed_failure_modes(scenario, folder, design, key, n, batch or cfg.stress_batch, spec)
+        report["failure_modes"] = observed_failure_modes(
+            scenario, folder, design, key, n, batch or cfg.stress_batch, spec, failed=evaluated[1]
+        )
         report["failure_modes"]["wall_time_s"] = time.perf_counter() - t1
     if sharding.is_writer():
         io.write_json(folder.stress, report)
@@ -515,21 +526,12 @@ def failure_modes_report(scenario: Scenario, design, samples, *, costs=None, wei
     n = int(np.shape(jax.tree.leaves(samples)[0])[0])
     if n == 0:
         raise ConfigError("modes: no failure samples to group")
-    generic = find_modes(samples, prior=problem.failure_prior, costs=costs, weights=weights, groups=groups, seed=seed, k_max=min(8, n))
+    common = {"prior": problem.failure_prior, "costs": costs, "weights": weights, "groups": groups, "seed": seed}
+    generic = find_modes(samples, k_max=min(8, n), **common)
     report: dict[str, Any] = {"samples": n, "generic": generic.to_dict()}
     sig_fn, by_signature = _signature_fn(scenario), None
     if sig_fn is not None:
-        by_signature = find_modes(
-            samples,
-            prior=problem.failure_prior,
-            costs=costs,
-            weights=weights,
-            groups=groups,
-            seed=seed,
-            signature=sig_fn,
-            problem=problem,
-            design=design,
-        )
+        by_signature = find_modes(samples, signature=sig_fn, problem=problem, design=design, **common)
         report["signature"] = {**by_signature.to_dict(), "meaning": getattr(scenario.spec.signature, "__doc__", None)}
     return report, generic, by_signature
 
@@ -725,23 +727,25 @@ def _mode_counts(modes, assigned: np.ndarray) -> dict[str, Any]:
     }
 
 
-def observed_failure_modes(scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec=None) -> dict[str, Any]:
+def observed_failure_modes(
+    scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec=None, failed: np.ndarray | None = None
+) -> dict[str, Any]:
     """Which failure mode each failure observed by the stress test falls in.
 
     The stress test's samples are ``failure_prior.sample(fold_in(key, i))``
     (:mod:`mjx_robust.stress`); the failing ones are drawn again from their indices and
     checked to fail, then assigned to the reference modes (:func:`_reference_modes`):
     by the generic mixture (``-1``, unmatched: unlike every mode) and, where the scenario
-    has one, by signature (``-1``: a signature no predicted mode has).
+    has one, by signature (``-1``: a signature no predicted mode has). ``failed``: the stress test's
+    failure mask of those samples when the caller has it (else they are evaluated here).
     """
-    from mjx_robust.stress import stress_costs
-
     problem = scenario.problem
     artifacts = folder.artifacts(problem)
     source, generic, by_sig = _reference_modes(scenario, folder, design, artifacts)
     if generic is None:
         return {"available": False, "why": "no predicted failure fails for this design and there is no estimate with failure samples"}
-    _, failed = stress_costs(problem, design, key, n, batch, spec)
+    if failed is None:
+        _, failed = stress_costs(problem, design, key, n, batch, spec)
     idx = np.flatnonzero(failed)
     out: dict[str, Any] = {"available": True, "source": source, "failures": int(idx.size)}
     if idx.size == 0:

@@ -115,6 +115,7 @@ def stress_test(
     predicted_failures: Any | None = None,
     baseline_design: Any | None = None,
     sharding=None,
+    evaluated: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``design`` on ``n`` prior samples and compare with its predicted failures.
 
@@ -125,9 +126,10 @@ def stress_test(
     interval. A non-finite cost counts as a failure and as worse than any prediction;
     their number is reported. With ``baseline_design`` (e.g. the design before repair)
     the same samples are evaluated for it too (``before_repair``), and ``histogram``
-    holds both cost histograms on common bins.
+    holds both cost histograms on common bins. ``evaluated`` is ``stress_costs(problem,
+    design, key, n, batch, sharding)`` when the caller has it already (it is not evaluated again).
     """
-    costs, failed = stress_costs(problem, design, key, n, batch, sharding)
+    costs, failed = evaluated if evaluated is not None else stress_costs(problem, design, key, n, batch, sharding)
     nonfinite = ~np.isfinite(costs)
     worst = np.where(nonfinite, np.inf, costs)
     report: dict[str, Any] = {"samples": int(n), "nonfinite": int(nonfinite.sum()), "observed": _observed(costs)}

@@ -301,3 +301,24 @@ def test_stress_test_line_survives_non_finite_quantiles(monkeypatch, capsys, tmp
     assert main(["stress-test", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "max inf (43 non-finite)" in out and "failure rate 1 [0.9998, 1]" in out
+
+
+def test_stress_test_uses_the_evaluation_it_is_given():
+    """``evaluated`` (what stress_test_run computes once for the stress table and the mode pass) is
+    used as is: a failure mask that the design's real costs would not give shows in the report."""
+    from mjx_robust.stress import stress_costs, stress_test
+
+    problem = mr.Problem(
+        cost=lambda x, y: jnp.sum((y - x) ** 2),
+        design_prior=mr.priors.Normal(0.0, 1.0, (1,)),
+        failure_prior=mr.priors.Normal(0.0, 1.0, (1,)),
+        failure_level=100.0,
+    )
+    key, design = jax.random.key(4), jnp.zeros(1)
+    costs, failed = stress_costs(problem, design, key, 1000, 500)
+    assert not failed.any()  # J >= 100 never happens for a standard normal
+    fake = np.zeros(1000, bool)
+    fake[:250] = True
+    rep = stress_test(problem, design, key, n=1000, batch=500, evaluated=(costs, fake))
+    assert rep["failure_rate"] == 0.25
+    assert stress_test(problem, design, key, n=1000, batch=500)["failure_rate"] == 0.0
