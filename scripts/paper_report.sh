@@ -19,12 +19,14 @@ figs=()
 for d in "$RUNS"/*/; do
   s=$(basename "$d")
   ls "$d"/*/summary.json > /dev/null 2>&1 || continue
-  rm -f "benchmarks/paper/${s}_histograms.png"
-  $CLI plot "$d" --out "benchmarks/paper/${s}_curves.png"
-  # histograms only where the runs have stress tests (push-franka's have none)
-  $CLI plot "$d" --out "benchmarks/paper/${s}_curves.png" --histograms "benchmarks/paper/${s}_histograms.png" 2> /dev/null || true
   figs+=(--figure "$s:curves=paper/${s}_curves.png")
-  [ -f "benchmarks/paper/${s}_histograms.png" ] && figs+=(--figure "$s:histograms=paper/${s}_histograms.png")
+  if ls "$d"/*/stress_test.json > /dev/null 2>&1; then  # histograms where the runs have stress tests
+    $CLI plot "$d" --out "benchmarks/paper/${s}_curves.png" --histograms "benchmarks/paper/${s}_histograms.png"
+    figs+=(--figure "$s:histograms=paper/${s}_histograms.png")
+  else
+    rm -f "benchmarks/paper/${s}_histograms.png"
+    $CLI plot "$d" --out "benchmarks/paper/${s}_curves.png"
+  fi
 done
 $CLI report "$RUNS" --claims --expect paper --missing benchmarks/paper/missing.json \
   --title "The paper's experiments: every scenario, four methods, four seeds (issue 18)" "${figs[@]}" --out benchmarks/REPORT.md
