@@ -16,12 +16,15 @@ from typing import Any
 
 from mjx_robust.errors import ConfigError
 
-__all__ = ["RunConfig", "METHODS", "parse_value", "override", "fields_of", "as_dict"]
+__all__ = ["RunConfig", "METHODS", "paper_settings", "parse_value", "override", "fields_of", "as_dict"]
 
 #: The paper's methods, each a configuration of one engine.
 METHODS = ("mala", "rmh", "gd", "dr")
 AGGREGATES = ("min", "softmin", "mean")
 QUENCH_TARGETS = ("both", "design", "failure")
+REPAIR_OBJECTIVES = ("robust", "paper")
+SELECTIONS = ("validation", "posterior")
+ADAPT_TARGETS = ("design", "both", "failure", "none")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,10 +48,23 @@ class RunConfig:
     grad_clip: float = 0.0  # clip the log-density gradient to this global L2 norm; 0 = off
     failure_aggregate: str = "min"  # how a failure scores against the designs: min (paper) | softmin | mean
     softmin_sharpness: float = 0.05  # for failure_aggregate=softmin (the reference code's 0.05 is close to a mean)
-    adapt_step_size: bool = False  # adapt each population's tau toward target_accept between rounds
+    # -- how the repair aims (see docs/README "Methods"; the paper's exact method: repair_objective=paper,
+    #    select=posterior, adapt_step_size=none, quench_monotone=false) ------------------------------
+    repair_objective: str = (
+        "robust"  # robust: standardised J + failure hinge over predicted failures and prior samples | paper: mean J over predicted failures
+    )
+    repair_prior_samples: int = 16  # robust: fresh prior samples per round added to the repair set (0: the predicted failures only)
+    repair_sharpness: float = 10.0  # robust: inverse temperature of the design posterior, in nats per standard deviation of J
+    failure_weight: float = 1.0  # robust: weight of the failure hinge (margin in standard deviations) against J; 0 = J alone
+    select: str = "validation"  # validation: return the best design so far on held-out prior samples (never worse than the initial one) | posterior: the final chain with the best tempered posterior (paper)
+    validation_samples: int = 256  # fixed held-out prior samples for select=validation (never seen by the chains)
+    adapt_step_size: str = "design"  # which populations adapt tau toward target_accept within each round: design | both | failure | none (true = both, false = none)
     target_accept_mala: float = 0.57  # target acceptance rate for MALA when adapting
     target_accept_rmh: float = 0.234  # target acceptance rate for RMH when adapting
-    adapt_rate: float = 0.5  # log tau += adapt_rate * (acceptance - target) per round
+    adapt_rate: float = 0.5  # per MCMC step and chain: log tau += adapt_rate * (acceptance - target)
+    quench_monotone: bool = (
+        True  # noise-free gradient steps (quench, GD, DR) are kept only if they do not lower the log-density (else the chain's step halves)
+    )
     test_samples: int = 100  # fixed prior samples for the per-round test cost
     stress_samples: int = 100_000  # samples in the stress test
     stress_batch: int = 10_000  # samples per compiled batch in the stress test (bounds memory)
@@ -59,7 +75,43 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}; got {self.method!r}")
-        for name in ("rounds", "substeps", "n_designs", "n_failures", "test_samples", "stress_samples", "stress_batch"):
+        if isinstance(self.adapt_step_size, bool) or str(self.adapt_step_size).lower() in (
+            "true",
+            "false",
+            "1",
+            "0",
+            "yes",
+            "no",
+            "on",
+            "off",
+        ):
+            on = (
+                self.adapt_step_size
+                if isinstance(self.adapt_step_size, bool)
+                else str(self.adapt_step_size).lower() in ("true", "1", "yes", "on")
+            )
+            object.__setattr__(self, "adapt_step_size", "both" if on else "none")
+        for name, allowed in (("repair_objective", REPAIR_OBJECTIVES), ("select", SELECTIONS), ("adapt_step_size", ADAPT_TARGETS)):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+        if self.repair_prior_samples < 0:
+            raise ConfigError(f"repair_prior_samples must be >= 0; got {self.repair_prior_samples}")
+        for name in ("repair_sharpness", "failure_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0; got {value}")
+        if self.repair_objective == "robust" and self.repair_sharpness <= 0:
+            raise ConfigError("repair_sharpness must be > 0 with repair_objective=robust")
+        for name in (
+            "rounds",
+            "substeps",
+            "n_designs",
+            "n_failures",
+            "test_samples",
+            "stress_samples",
+            "stress_batch",
+            "validation_samples",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
         if self.quench_rounds < 0 or self.quench_rounds > self.rounds:
@@ -102,6 +154,12 @@ class RunConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
         return cls().replace(**dict(data))
+
+
+def paper_settings() -> dict[str, Any]:
+    """The run-config values that turn off what the toolkit adds to the paper's Algorithm 1
+    (the repair objective, validation selection, step-size adaptation, monotone quenching)."""
+    return {"repair_objective": "paper", "select": "posterior", "adapt_step_size": "none", "quench_monotone": False}
 
 
 def _is_node(obj: Any) -> bool:
@@ -230,6 +288,8 @@ def parse_value(key: str, value: Any, kind: type) -> Any:
     if kind is str:
         if isinstance(value, str):
             return value
+        if isinstance(value, bool):  # a switch stored as a boolean by an older version (adapt_step_size)
+            return "true" if value else "false"
         raise ConfigError(f"{key} must be a string; got {value!r}")
     origin, args = typing.get_origin(kind), typing.get_args(kind)
     if origin in (typing.Union, types.UnionType) and type(None) in args:  # X | None

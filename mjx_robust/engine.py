@@ -87,8 +87,23 @@ HISTORY_KEYS = (
     "step_size_failure",
     "best_index",
     "design_finite_fraction",  # fraction of design chains whose tempered posterior is finite
+    "kept_round",  # the round the design the run would return now comes from (0: the initial population)
+    "validation_failure_rate",  # that design's failure rate on the validation set (select=validation; else NaN)
+    "kept_test_cost_mean",  # that design on the test set
+    "kept_test_failure_rate",
     "wall_time",  # seconds for the round, compile included in round 0
 )
+
+#: Salts of the keys of the validation set and of each round's prior samples of the repair set
+#: (folded into the run's and the round's keys, so the other streams are those of older versions).
+VALIDATION_SALT = 0x7A11
+REPAIR_PRIOR_SALT = 0x5EED
+#: Softness of the failure hinge, in standard deviations of the soft margin: t * softplus(z / t).
+FAILURE_SOFTNESS = 0.25
+#: A soft margin above this many standard deviations adds no more to the hinge (bounded, finite).
+MARGIN_CAP = 10.0
+#: Adapted step sizes stay in [MIN_STEP, MAX_STEP].
+MIN_STEP, MAX_STEP = 1e-12, 1e4
 
 
 class EngineState(NamedTuple):
@@ -98,14 +113,18 @@ class EngineState(NamedTuple):
     failures: PyTree  # leading axis n_y
     step_size_design: jax.Array
     step_size_failure: jax.Array
-    best_index: jax.Array
+    best_index: jax.Array  # the chain with the best tempered posterior in the last round
+    kept_design: PyTree  # leading axis 1: the design the run returns (select=validation: the best so far on the validation set)
+    kept_score: jax.Array  # (2,) float32: its validation failure rate and mean validation cost (NaN with select=posterior)
+    kept_round: jax.Array  # int32: the round it comes from (0: the initial population)
+    scales: jax.Array  # (2,) float32: spreads of J and of the soft margin on prior samples (standardise the robust objective)
 
 
 @dataclasses.dataclass
 class RunResult:
     """The outcome of a run."""
 
-    design: PyTree  # the best design (no leading axis)
+    design: PyTree  # the returned design (no leading axis): the kept one (see RunConfig.select)
     designs: PyTree  # final design population
     failures: PyTree  # final predicted failures
     history: dict[str, np.ndarray]
@@ -114,6 +133,8 @@ class RunResult:
     initial_failures: PyTree
     state: EngineState
     rounds_done: int
+    initial_design: PyTree = None  # the initial population's kept design: the design "before repair"
+    selection: dict[str, Any] = dataclasses.field(default_factory=dict)  # where the returned design comes from
 
 
 def tempering_schedule(rounds: int, c: float) -> np.ndarray:
@@ -211,6 +232,9 @@ class Engine:
         self._design_kernels = tuple(sorted(set(self.design_plan) - {"none"}))
         self._failure_kernels = tuple(sorted(set(self.failure_plan) - {"none"}))
         self._round_fn = jax.jit(self._round)
+        self._initial_fn = jax.jit(self._initial_extras)
+        self.robust = self.config.repair_objective == "robust"
+        self.validate = self.config.select == "validation"
 
     # -- set-up ------------------------------------------------------------------
     def _keys(self, key: jax.Array) -> dict[str, jax.Array]:
@@ -218,7 +242,8 @@ class Engine:
         return {"designs": k_x, "failures": k_y, "test": k_test, "rounds": k_rounds}
 
     def init(self, key: jax.Array) -> EngineState:
-        """Initial populations (prior samples unless given) and step sizes."""
+        """Initial populations (prior samples unless given), step sizes, the standardising
+        scales of the robust objective and the initial kept design (round 0)."""
         keys = self._keys(key)
         cfg = self.config
         designs = self._given_designs
@@ -228,15 +253,55 @@ class Engine:
         if failures is None:
             failures = sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures)
         _leading(designs), _leading(failures)
-        return self.place(
+        state = self.place(
             EngineState(
                 designs=designs,
                 failures=failures,
                 step_size_design=np.float32(cfg.step_size_design),
                 step_size_failure=np.float32(cfg.step_size_failure),
                 best_index=np.int32(0),
+                kept_design=jax.tree.map(lambda leaf: jnp.asarray(leaf)[:1], designs),
+                kept_score=np.full(2, np.nan, np.float32),
+                kept_round=np.int32(0),
+                scales=np.ones(2, np.float32),
             )
         )
+        scales, kept, score, best = self._initial_fn(state.designs, state.failures, self.test_set(key), self.validation_set(key))
+        return self.place(state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best))
+
+    def _initial_extras(self, designs, failures, test_ys, val_ys):
+        """(scales, kept design, its score, its index) of the initial population.
+
+        The scales are the standard deviations of J and of the soft margin over the initial
+        designs x the test set (prior samples), so the robust objective is in the same units for
+        every problem. The initial kept design is the initial population's best on the
+        validation set (select=validation) or by its untempered posterior on the initial
+        failures (select=posterior): the design "before repair".
+        """
+        scales = jnp.ones(2, jnp.float32)
+        if self.robust:
+            J, m = jax.vmap(lambda x: jax.vmap(lambda y: self.problem.repair_terms(x, y))(test_ys))(designs)
+            scales = jnp.stack([_spread(J), _spread(m)])
+        if self.validate:
+            index, score = self._validation_best(designs, val_ys)
+        else:
+            ld = jax.vmap(self.repair_logdensity(failures, jnp.float32(1.0), scales))(designs)
+            index = jnp.argmax(jnp.where(jnp.isfinite(ld), ld, -jnp.inf)).astype(jnp.int32)
+            score = jnp.full(2, jnp.nan, jnp.float32)
+        kept = jax.tree.map(lambda leaf: leaf[index][None], designs)
+        return scales, kept, score, index
+
+    def _validation_best(self, designs, val_ys):
+        """(index, (failure rate, mean cost)) of the design with the lowest validation failure
+        rate, ties broken by the mean of its finite costs."""
+        costs, failed = jax.vmap(lambda x: jax.vmap(lambda y: self.problem.evaluate(x, y))(val_ys))(designs)
+        rates = jnp.mean(failed.astype(jnp.float32), axis=1)
+        ok = jnp.isfinite(costs)
+        means = jnp.sum(jnp.where(ok, costs, 0.0), axis=1) / jnp.maximum(jnp.sum(ok, axis=1), 1)
+        means = jnp.where(jnp.any(ok, axis=1), means, jnp.inf)
+        lowest = jnp.min(rates)
+        index = jnp.argmin(jnp.where(rates == lowest, means, jnp.inf)).astype(jnp.int32)
+        return index, jnp.stack([rates[index], means[index]]).astype(jnp.float32)
 
     def place(self, state: EngineState) -> EngineState:
         """Put a state (host or device arrays) on this engine's devices: chains split, scalars replicated."""
@@ -248,6 +313,10 @@ class Engine:
             step_size_design=sharding.put_replicated(jnp.asarray(state.step_size_design, jnp.float32), self.mesh),
             step_size_failure=sharding.put_replicated(jnp.asarray(state.step_size_failure, jnp.float32), self.mesh),
             best_index=sharding.put_replicated(jnp.asarray(state.best_index, jnp.int32), self.mesh),
+            kept_design=sharding.put_replicated(jax.tree.map(jnp.asarray, state.kept_design), self.mesh),
+            kept_score=sharding.put_replicated(jnp.asarray(state.kept_score, jnp.float32), self.mesh),
+            kept_round=sharding.put_replicated(jnp.asarray(state.kept_round, jnp.int32), self.mesh),
+            scales=sharding.put_replicated(jnp.asarray(state.scales, jnp.float32), self.mesh),
         )
 
     def _constrain(self, tree: PyTree) -> PyTree:
@@ -261,18 +330,57 @@ class Engine:
         ys = sample_n(self.problem.failure_prior, self._keys(key)["test"], self.config.test_samples)
         return sharding.put_replicated(ys, self.mesh)
 
+    def validation_set(self, key: jax.Array) -> PyTree:
+        """The held-out prior samples on which select=validation picks the returned design (fixed per run)."""
+        n = self.config.validation_samples if self.validate else 1
+        ys = sample_n(self.problem.failure_prior, jax.random.fold_in(key, VALIDATION_SALT), n)
+        return sharding.put_replicated(ys, self.mesh)
+
     # -- log-densities -----------------------------------------------------------
     def _cost(self, x, y):
         return self.problem.cost_scale * self.problem.value(x, y)
 
-    def repair_logdensity(self, failures: PyTree, lam) -> Callable[[PyTree], jax.Array]:
+    def repair_logdensity(self, failures: PyTree, lam, scales=None) -> Callable[[PyTree], jax.Array]:
+        """The design chains' target against the repair set ``failures``.
+
+        ``repair_objective=paper``: ``log p_x0(x) - lambda * s * mean_j J(x, y_j)``.
+        ``robust``: ``log p_x0(x) - lambda * beta * mean_j [J / s_J + w * h(m / s_m)]`` with
+        ``beta = repair_sharpness``, ``w = failure_weight``, ``s_J``, ``s_m`` the spreads of
+        J and of the soft failure margin ``m`` on prior samples (``scales``) and ``h`` the
+        smooth hinge ``t softplus(z / t)`` (``t = FAILURE_SOFTNESS``): a failing pair costs
+        more the deeper it fails, a pair well inside the safe side costs nothing extra.
+        """
         prior = self.problem.design_prior
+        problem, cfg = self.problem, self.config
+        if not self.robust or scales is None:
 
-        def logdensity(x):
-            costs = jax.vmap(lambda y: self._cost(x, y))(failures)
-            return prior.log_prob(x) - lam * jnp.mean(costs)
+            def logdensity(x):
+                costs = jax.vmap(lambda y: self._cost(x, y))(failures)
+                return prior.log_prob(x) - lam * jnp.mean(costs)
 
-        return logdensity
+            return logdensity
+        hinge = cfg.failure_weight > 0 and problem.defines_failure
+        t = FAILURE_SOFTNESS
+
+        def robust_logdensity(x):
+            costs, margins = jax.vmap(lambda y: problem.repair_terms(x, y))(failures)
+            u = costs / scales[0]
+            if hinge:
+                z = margins / scales[1]
+                z = jnp.where(jnp.isnan(z), MARGIN_CAP, jnp.minimum(z, MARGIN_CAP))
+                u = u + cfg.failure_weight * t * jax.nn.softplus(z / t)
+            return prior.log_prob(x) - lam * cfg.repair_sharpness * jnp.mean(u)
+
+        return robust_logdensity
+
+    def repair_set(self, failures: PyTree, key: jax.Array) -> PyTree:
+        """What the design chains of a round repair against: the predicted failures, and with
+        the robust objective ``repair_prior_samples`` fresh prior samples of the round."""
+        n = self.config.repair_prior_samples if self.robust else 0
+        if n == 0:
+            return failures
+        fresh = sample_n(self.problem.failure_prior, jax.random.fold_in(key, REPAIR_PRIOR_SALT), n)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b.astype(a.dtype)]), failures, fresh)
 
     def _aggregate(self, costs: jax.Array) -> jax.Array:
         cfg = self.config
@@ -293,14 +401,24 @@ class Engine:
         return logdensity
 
     # -- one population's M steps ----------------------------------------------------
-    def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size):
-        """M steps of the round's kernel for every chain; returns positions, final log-densities, diagnostics.
+    def _adapts(self, population: str) -> bool:
+        return self.config.adapt_step_size in ("both", population)
+
+    def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size, adapt: bool):
+        """M steps of the round's kernel for every chain; returns positions, final log-densities,
+        acceptance and gradient norm per chain, and the population's step size for the next round.
 
         MALA and the noise-free gradient step are one kernel (:func:`samplers.langevin`)
         with the noise flag read from the round's kernel index, and the chain's first
         evaluation is iteration 0 of the same scan as its M steps, so the cost and its
         gradient are compiled once per population. Only RMH (no gradients) is a second
         branch, and no method uses both.
+
+        Step sizes: each chain starts the round at the population's ``tau``. With ``adapt``
+        and a sampling kernel (MALA, RMH) each chain moves ``log tau`` by ``adapt_rate *
+        (acceptance - target)`` after every step, and the population's next ``tau`` is the
+        geometric mean of its chains' final ones. A refused noise-free step (monotone
+        quenching) halves that chain's ``tau`` for the rest of the round.
         """
         cfg = self.config
         n = _leading(positions)
@@ -310,36 +428,55 @@ class Engine:
         families = tuple(sorted({_FAMILY[name] for name in kernels}))
         family_index = jnp.asarray([families.index(_FAMILY[name]) for name in kernels], jnp.int32)[kernel_index]
         noise = jnp.asarray([name == "mala" for name in kernels])[kernel_index]
+        targets = jnp.asarray(
+            [cfg.target_accept_mala if k == "mala" else cfg.target_accept_rmh if k == "rmh" else np.nan for k in kernels], jnp.float32
+        )
+        target = targets[kernel_index]
+        adapting = jnp.asarray(adapt) & jnp.isfinite(target)
+        monotone = bool(cfg.quench_monotone)
+        log_tau0 = jnp.log(jnp.asarray(step_size, jnp.float32))
+        lo, hi = np.log(MIN_STEP), np.log(MAX_STEP)
+
+        def new_log_tau(log_tau, rate, accepted):
+            adapted = jnp.where(adapting, jnp.clip(log_tau + cfg.adapt_rate * (rate - jnp.nan_to_num(target)), lo, hi), log_tau)
+            halved = jnp.where(accepted | (not monotone), log_tau, jnp.maximum(log_tau - np.log(2.0), lo))
+            return jnp.where(noise, adapted, halved)
 
         def branch(family):
             def run(positions):
                 if family == "langevin":
-                    sampler = samplers.langevin(logdensity_fn, step_size, clip, noise)
+                    blank = samplers.langevin(logdensity_fn, step_size, clip, noise, monotone).blank
 
                     def one_chain(position, chain_key):
                         step_keys = jax.random.split(chain_key, cfg.substeps)
                         keys = jnp.concatenate([step_keys[:1], step_keys])  # iteration 0 only evaluates
                         firsts = jnp.arange(cfg.substeps + 1) == 0
 
-                        def body(state, inputs):
+                        def body(carry, inputs):
+                            state, log_tau = carry
+                            sampler = samplers.langevin(logdensity_fn, jnp.exp(log_tau), clip, noise, monotone)
                             state, info = sampler.step(inputs[0], state, first=inputs[1])
-                            return state, (info.acceptance_rate, info.grad_norm)
+                            log_tau = jnp.where(inputs[1], log_tau, new_log_tau(log_tau, info.acceptance_rate, info.is_accepted))
+                            return (state, log_tau), (info.acceptance_rate, info.grad_norm)
 
-                        state, (acc, gnorm) = jax.lax.scan(body, sampler.blank(position), (keys, firsts))
-                        return state.position, state.logdensity, jnp.mean(acc[1:]), jnp.mean(gnorm[1:])
+                        (state, log_tau), (acc, gnorm) = jax.lax.scan(body, (blank(position), log_tau0), (keys, firsts))
+                        return state.position, state.logdensity, jnp.mean(acc[1:]), jnp.mean(gnorm[1:]), log_tau
 
                 else:
-                    sampler = samplers.KERNELS[family](logdensity_fn, step_size, clip)
+                    init = samplers.KERNELS[family](logdensity_fn, step_size, clip).init
 
                     def one_chain(position, chain_key):
-                        state = sampler.init(position)
+                        def body(carry, step_key):
+                            state, log_tau = carry
+                            state, info = samplers.KERNELS[family](logdensity_fn, jnp.exp(log_tau), clip).step(step_key, state)
+                            log_tau = jnp.where(
+                                adapting, jnp.clip(log_tau + cfg.adapt_rate * (info.acceptance_rate - target), lo, hi), log_tau
+                            )
+                            return (state, log_tau), (info.acceptance_rate, info.grad_norm)
 
-                        def body(state, step_key):
-                            state, info = sampler.step(step_key, state)
-                            return state, (info.acceptance_rate, info.grad_norm)
-
-                        state, (acc, gnorm) = jax.lax.scan(body, state, jax.random.split(chain_key, cfg.substeps))
-                        return state.position, state.logdensity, jnp.mean(acc), jnp.mean(gnorm)
+                        carry = (init(position), log_tau0)
+                        (state, log_tau), (acc, gnorm) = jax.lax.scan(body, carry, jax.random.split(chain_key, cfg.substeps))
+                        return state.position, state.logdensity, jnp.mean(acc), jnp.mean(gnorm), log_tau
 
                 return jax.vmap(one_chain)(positions, chain_keys)
 
@@ -350,34 +487,25 @@ class Engine:
             out = branches[0](positions)
         else:
             out = jax.lax.switch(family_index, branches, positions)
-        return (self._constrain(out[0]),) + tuple(out[1:])
-
-    def _adapt(self, step_size, accept, kernels, kernel_index):
-        cfg = self.config
-        if not cfg.adapt_step_size:
-            return step_size
-        targets = jnp.asarray(
-            [cfg.target_accept_mala if k == "mala" else cfg.target_accept_rmh if k == "rmh" else jnp.nan for k in kernels]
-        )
-        target = targets[kernel_index]
-        adapted = step_size * jnp.exp(cfg.adapt_rate * (accept - target))
-        return jnp.where(jnp.isfinite(target), adapted, step_size).astype(step_size.dtype)
+        next_tau = jnp.where(adapting, jnp.exp(jnp.mean(out[4])), jnp.asarray(step_size, jnp.float32)).astype(jnp.float32)
+        return self._constrain(out[0]), out[1], out[2], out[3], next_tau
 
     # -- the round ---------------------------------------------------------------
-    def _round(self, state: EngineState, key, lam, design_kernel, failure_kernel, test_ys):
+    def _round(self, state: EngineState, key, lam, design_kernel, failure_kernel, round_number, test_ys, val_ys):
         k_design, k_failure = jax.random.split(key)
         designs, failures = state.designs, state.failures
         nan = jnp.full((), jnp.nan, jnp.float32)
         step_x, step_y = state.step_size_design, state.step_size_failure
 
-        # 1. repair against the current failures
-        repair_ld = self.repair_logdensity(failures, lam)
+        # 1. repair against the current failures (and, robust, fresh prior samples)
+        repair_ld = self.repair_logdensity(self.repair_set(failures, key), lam, state.scales)
         if self._design_kernels:
             # the chains' final log-densities are the tempered posterior of the final designs
             # (non-finite values already -inf): no second evaluation
-            designs, x_logp, x_acc, x_gnorm = self._advance(self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x)
+            designs, x_logp, x_acc, x_gnorm, step_x = self._advance(
+                self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x, self._adapts("design")
+            )
             x_acc_mean = jnp.mean(x_acc)
-            step_x = self._adapt(step_x, x_acc_mean, self._design_kernels, design_kernel)
         else:
             x_acc_mean, x_gnorm = nan, jnp.full((1,), jnp.nan)
             x_logp = jax.vmap(repair_ld)(designs)
@@ -388,12 +516,26 @@ class Engine:
         best = jnp.where(jnp.any(x_finite), jnp.argmax(x_logp_clean), state.best_index).astype(jnp.int32)
         best_design = _tree_index(designs, best)
 
+        # 1b. the design the run returns: the best so far on the validation set, or the posterior's best
+        if self.validate and self._design_kernels:
+            index, score = self._validation_best(designs, val_ys)
+            better = (score[0] < state.kept_score[0]) | ((score[0] == state.kept_score[0]) & (score[1] < state.kept_score[1]))
+            kept_design = jax.tree.map(lambda new, old: jnp.where(better, new[index][None], old), designs, state.kept_design)
+            kept_score = jnp.where(better, score, state.kept_score)
+            kept_round = jnp.where(better, round_number + 1, state.kept_round).astype(jnp.int32)
+        elif self._design_kernels:
+            kept_design = jax.tree.map(lambda leaf: leaf[best][None], designs)
+            kept_score, kept_round = state.kept_score, (round_number + 1).astype(jnp.int32)
+        else:
+            kept_design, kept_score, kept_round = state.kept_design, state.kept_score, state.kept_round
+
         # 2. predict against the updated designs
         predict_ld = self.predict_logdensity(designs, lam)
         if self._failure_kernels:
-            failures, y_logp, y_acc, y_gnorm = self._advance(self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y)
+            failures, y_logp, y_acc, y_gnorm, step_y = self._advance(
+                self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y, self._adapts("failure")
+            )
             y_acc_mean = jnp.mean(y_acc)
-            step_y = self._adapt(step_y, y_acc_mean, self._failure_kernels, failure_kernel)
         else:
             y_acc_mean, y_gnorm = nan, jnp.full((1,), jnp.nan)
             y_logp = jax.vmap(predict_ld)(failures)
@@ -404,6 +546,7 @@ class Engine:
         all_costs, all_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(both)
         test_costs, test_failed = all_costs[:n_test], all_failed[:n_test]
         pred_costs, pred_failed = all_costs[n_test:], all_failed[n_test:]
+        kept_costs, kept_failed = jax.vmap(lambda y: self.problem.evaluate(_tree_index(kept_design, 0), y))(test_ys)
 
         def rate(failed):
             if not self.problem.defines_failure:
@@ -432,8 +575,12 @@ class Engine:
             "step_size_failure": step_y,
             "best_index": best,
             "design_finite_fraction": jnp.mean(x_finite.astype(jnp.float32)),
+            "kept_round": kept_round,
+            "validation_failure_rate": kept_score[0] if self.problem.defines_failure else nan,
+            "kept_test_cost_mean": jnp.mean(kept_costs),
+            "kept_test_failure_rate": rate(kept_failed),
         }
-        new_state = EngineState(designs, failures, step_x, step_y, best)
+        new_state = EngineState(designs, failures, step_x, step_y, best, kept_design, kept_score, kept_round, state.scales)
         return new_state, {k: jnp.asarray(v, jnp.float32) for k, v in diag.items()}
 
     def round_inputs(self, key: jax.Array, k: int):
@@ -448,12 +595,16 @@ class Engine:
             jnp.asarray(self.lambdas[k], jnp.float32),
             index(self._design_kernels, self.design_plan),
             index(self._failure_kernels, self.failure_plan),
+            jnp.asarray(k, jnp.int32),
         )
 
-    def step(self, state: EngineState, key: jax.Array, k: int, test_ys: PyTree) -> tuple[EngineState, dict[str, float]]:
+    def step(
+        self, state: EngineState, key: jax.Array, k: int, test_ys: PyTree, val_ys: PyTree | None = None
+    ) -> tuple[EngineState, dict[str, float]]:
         """Run round ``k`` (0-based); returns the new state and that round's history row."""
         t0 = time.perf_counter()
-        state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys)
+        val_ys = self.validation_set(key) if val_ys is None else val_ys
+        state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys, val_ys)
         diag = {name: float(v) for name, v in sharding.to_host(diag).items()}
         diag["round"] = float(k + 1)
         diag["wall_time"] = time.perf_counter() - t0
@@ -476,6 +627,7 @@ class Engine:
         initial = self.init(key)
         state = initial if state is None else self.place(state)
         test_ys = self.test_set(key)
+        val_ys = self.validation_set(key)
         hist: dict[str, list[float]] = {name: list(history.get(name, [])) if history else [] for name in HISTORY_KEYS}
         # Round k+1 is dispatched before round k's history row is read back and its callback
         # (the checkpoint) runs, so the host's work overlaps the next round's computation.
@@ -501,7 +653,7 @@ class Engine:
         for k in range(start_round, self.config.rounds):
             if pending is not None and _is_ready(pending[2]):
                 pending = (*pending[:3], time.perf_counter())
-            state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys)
+            state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys, val_ys)
             if pending is not None:
                 finish(*pending)
             pending = (k, state, diag, None)
@@ -509,9 +661,18 @@ class Engine:
             finish(*pending)
         host = sharding.to_host(state)
         init_host = sharding.to_host(initial)
-        best = int(host.best_index)
+        selection = {
+            "select": self.config.select,
+            "round": int(host.kept_round),
+            "validation_samples": self.config.validation_samples if self.validate else 0,
+            "validation_failure_rate": float(host.kept_score[0]),
+            "validation_cost_mean": float(host.kept_score[1]),
+            "initial_validation_failure_rate": float(init_host.kept_score[0]),
+            "initial_validation_cost_mean": float(init_host.kept_score[1]),
+            "initial_index": int(init_host.best_index),
+        }
         return RunResult(
-            design=_tree_index(host.designs, best),
+            design=_tree_index(host.kept_design, 0),
             designs=host.designs,
             failures=host.failures,
             history={name: np.asarray(v, dtype=np.float64) for name, v in hist.items()},
@@ -520,7 +681,19 @@ class Engine:
             initial_failures=init_host.failures,
             state=host,
             rounds_done=self.config.rounds,
+            initial_design=_tree_index(init_host.kept_design, 0),
+            selection=selection,
         )
+
+
+def _spread(values: jax.Array) -> jax.Array:
+    """Standard deviation of the finite entries (1 where there are too few or they do not vary)."""
+    ok = jnp.isfinite(values)
+    count = jnp.maximum(jnp.sum(ok), 1)
+    mean = jnp.sum(jnp.where(ok, values, 0.0)) / count
+    var = jnp.sum(jnp.where(ok, (values - mean) ** 2, 0.0)) / count
+    sd = jnp.sqrt(var)
+    return jnp.where((jnp.sum(ok) > 1) & (sd > 1e-12) & jnp.isfinite(sd), sd, 1.0).astype(jnp.float32)
 
 
 def _is_ready(tree) -> bool:

@@ -61,6 +61,11 @@ class Problem:
       name: for logs and results.
       cost_scale: the cost enters both posteriors multiplied by this factor (the
         paper's is 1).
+      surrogate_fn: optional ``(J, outputs) -> margin``, a *differentiable* stand-in for
+        the failure margin (failure roughly iff ``>= 0``) that the robust repair objective
+        pushes below zero. Only needed where the margin itself carries no gradient (e.g.
+        an exact minimum computed without gradients, or a boolean predicate); by default
+        the margin is used.
     """
 
     cost: Callable[[PyTree, PyTree], jax.Array]
@@ -71,6 +76,7 @@ class Problem:
     cost_scale: float = 1.0
     failure_fn: Callable[[jax.Array, PyTree], jax.Array] | None = None
     has_aux: bool = False
+    surrogate_fn: Callable[[jax.Array, PyTree], jax.Array] | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.cost):
@@ -81,6 +87,8 @@ class Problem:
             raise ProblemError(f"failure_level must be finite or None, got {self.failure_level}")
         if not (math.isfinite(self.cost_scale) and self.cost_scale > 0):
             raise ProblemError(f"cost_scale must be finite and > 0, got {self.cost_scale}")
+        if self.surrogate_fn is not None and not callable(self.surrogate_fn):
+            raise ProblemError(f"Problem.surrogate_fn must be callable (J, outputs) -> margin, got {type(self.surrogate_fn).__name__}")
         if self.failure_fn is not None and not callable(self.failure_fn):
             raise ProblemError(f"Problem.failure_fn must be callable (J, outputs) -> bool, got {type(self.failure_fn).__name__}")
 
@@ -123,6 +131,19 @@ class Problem:
         out = self.cost(x, y)
         cost, outputs = (out[0], out[1]) if self.has_aux else (out, None)
         return cost, self.failed(cost, outputs)
+
+    def repair_terms(self, x: PyTree, y: PyTree) -> tuple[jax.Array, jax.Array]:
+        """``(J, soft margin)`` for one pair, simulating once: the terms of the robust repair
+        objective. The soft margin is ``surrogate_fn``'s value, else :meth:`margin` (NaN when
+        no failure is defined; +inf where the cost is not finite)."""
+        out = self.cost(x, y)
+        cost, outputs = (out[0], out[1]) if self.has_aux else (out, None)
+        if self.surrogate_fn is not None:
+            m = jnp.asarray(self.surrogate_fn(cost, outputs), jnp.float32)
+            m = jnp.where(jnp.isfinite(cost), m, jnp.inf)
+        else:
+            m = self.margin(cost, outputs)
+        return cost, m
 
     # -- shapes -----------------------------------------------------------------
     def design_shape(self) -> PyTree:

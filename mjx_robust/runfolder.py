@@ -494,10 +494,9 @@ def state_arrays(state: Any) -> dict[str, np.ndarray]:
     from mjx_robust import sharding
 
     state = sharding.to_host(state)
-    arrays = flatten_trees({"designs": state.designs, "failures": state.failures})
-    arrays["step_size_design"] = np.asarray(state.step_size_design)
-    arrays["step_size_failure"] = np.asarray(state.step_size_failure)
-    arrays["best_index"] = np.asarray(state.best_index)
+    arrays = flatten_trees({"designs": state.designs, "failures": state.failures, "kept_design": state.kept_design})
+    for name in ("step_size_design", "step_size_failure", "best_index", "kept_score", "kept_round", "scales"):
+        arrays[name] = np.asarray(getattr(state, name))
     return arrays
 
 
@@ -526,10 +525,23 @@ def load_state(
     best = np.asarray(arrays["best_index"])
     if best.shape != () or best.dtype.kind not in "iu" or not (n_x is None or 0 <= int(best) < n_x):
         raise RunDirError(f"{prefix}best_index must be a design's index (0..{n_x}), not {arrays['best_index']!r}")
+    for key, shape in (("kept_score", (2,)), ("kept_round", ()), ("scales", (2,))):
+        if key not in arrays:
+            raise RunDirError(f"{prefix}lacks {key!r}: not a checkpoint of this version (start the run again in a new folder)")
+        if np.shape(arrays[key]) != shape or np.asarray(arrays[key]).dtype.kind not in "iuf":
+            raise RunDirError(f"{prefix}{key} must be {'a number' if not shape else f'{shape[0]} numbers'}, not {arrays[key]!r}")
+    scales = np.asarray(arrays["scales"], dtype=np.float64)
+    if not (np.all(np.isfinite(scales)) and np.all(scales > 0)):
+        raise RunDirError(f"{prefix}scales must be positive finite numbers, not {arrays['scales']!r}")
+    kept = unflatten_tree(arrays, "kept_design", problem.design_shape(), lead=1, where=where)
     return EngineState(
         designs=jax.tree.map(jnp.asarray, designs),
         failures=jax.tree.map(jnp.asarray, failures),
         step_size_design=jnp.asarray(arrays["step_size_design"], jnp.float32),
         step_size_failure=jnp.asarray(arrays["step_size_failure"], jnp.float32),
         best_index=jnp.asarray(arrays["best_index"], jnp.int32),
+        kept_design=jax.tree.map(jnp.asarray, kept),
+        kept_score=jnp.asarray(arrays["kept_score"], jnp.float32),
+        kept_round=jnp.asarray(arrays["kept_round"], jnp.int32),
+        scales=jnp.asarray(arrays["scales"], jnp.float32),
     )

@@ -200,16 +200,12 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[Ru
     return result, elapsed, start_round
 
 
-def _initial_best(engine: Engine, result: RunResult) -> int:
-    """The initial population's best design by its (untempered) posterior on the initial failures."""
-    ld = np.asarray(jax.jit(jax.vmap(engine.repair_logdensity(result.initial_failures, 1.0)))(result.initial_designs))
-    return int(np.argmax(np.where(np.isfinite(ld), ld, -np.inf)))
-
-
 def _before_repair(scenario: Scenario, engine: Engine, result: RunResult, key) -> tuple[Any, Any]:
-    """The initial design, and the failures predicted for it alone (prior samples for DR)."""
+    """The initial design (the initial population's kept design: its best on the validation set,
+    or by its posterior with select=posterior), and the failures predicted for it alone (prior
+    samples for DR)."""
     cfg = scenario.config
-    initial_design = jax.tree.map(lambda leaf: leaf[_initial_best(engine, result)], result.initial_designs)
+    initial_design = result.initial_design
     rounds = cfg.rounds if cfg.before_rounds < 0 else cfg.before_rounds
     if cfg.method == "dr" or rounds == 0:  # DR predicts nothing; before_rounds=0 skips it: prior samples stand in
         return initial_design, result.initial_failures
@@ -345,6 +341,7 @@ def run_scenario(
         "predicted_failure_costs": _cost_stats(pred_costs, values=True),
         "before_repair_failure_costs": _cost_stats(before_costs),
         "failure_spread": failure_spread(problem, result.failures),
+        "selection": result.selection,
     }
     if sharding.is_writer():
         io.write_json(folder.summary, summary)

@@ -173,12 +173,16 @@ def rmh(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: floa
     return Sampler(init, step)
 
 
-def gradient_step(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+def gradient_step(
+    logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None, monotone: bool | jax.Array = False
+) -> Sampler:
     """Noise-free gradient ascent on the log-density, ``x' = x + tau g(x)`` (quenching, GD, DR).
 
     Always accepted, as in the paper, except that a step into a region where the
     log-density is not finite is refused (the chain stays put), so an invalid region
-    cannot capture it. ``acceptance_rate`` reports 1 for a move, 0 for a refusal.
+    cannot capture it. With ``monotone`` a step that lowers the log-density is refused
+    too, so a run of steps never ends worse than it started. ``acceptance_rate``
+    reports 1 for a move, 0 for a refusal.
     """
     target = sanitize(logdensity_fn, grad_clip)
 
@@ -189,11 +193,19 @@ def gradient_step(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_
         del key
         proposed = jax.tree.map(lambda x, g: x + jnp.asarray(step_size, x.dtype) * g, state.position, state.logdensity_grad)
         new = _state_from(proposed, target)
-        ok = jnp.isfinite(new.logdensity) | ~jnp.isfinite(state.logdensity)
+        ok = _keep_gradient_step(new.logdensity, state.logdensity, monotone)
         chosen = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, state)
         return SamplerState(*chosen), SamplerInfo(ok.astype(jnp.float32), ok, global_norm(state.logdensity_grad))
 
     return Sampler(init, step)
+
+
+def _keep_gradient_step(new_logdensity: jax.Array, old_logdensity: jax.Array, monotone: bool | jax.Array) -> jax.Array:
+    """Whether a noise-free step is kept: its log-density is finite (or the start's was not) and,
+    with ``monotone``, not lower than the start's."""
+    old_finite = jnp.isfinite(old_logdensity)
+    ok = jnp.isfinite(new_logdensity) | ~old_finite
+    return ok & (~jnp.asarray(monotone, bool) | ~old_finite | (new_logdensity >= old_logdensity))
 
 
 class LangevinSampler(NamedTuple):
@@ -215,13 +227,15 @@ def langevin(
     step_size: float | jax.Array,
     grad_clip: float | jax.Array | None = None,
     noise: bool | jax.Array = True,
+    monotone: bool | jax.Array = False,
 ) -> Sampler:
     """MALA and the noise-free gradient step in one kernel, switched by a (traced) ``noise`` flag.
 
     With ``noise`` true a step is exactly :func:`mala`'s (blackjax's MALA kernel: the same
     random draws, proposal, asymmetric MH correction in log space and a NaN log-ratio
     rejected; tested equal); with ``noise`` false it is exactly :func:`gradient_step`'s
-    (``x' = x + tau g``, kept unless its log-density is not finite). Because the flag is a
+    (``x' = x + tau g``, kept unless its log-density is not finite or, with ``monotone``,
+    lower than the start's). Because the flag is a
     value, not a Python branch, an engine whose rounds switch from sampling to quenching
     compiles the cost and its gradient once instead of once per kernel.
     """
@@ -259,7 +273,7 @@ def langevin(
         log_p_accept = jnp.where(jnp.isnan(delta), -jnp.inf, delta)
         p_accept = jnp.clip(jnp.exp(log_p_accept), max=1)
         mh_accept = jax.random.bernoulli(key_accept, p_accept)
-        ok = jnp.isfinite(new.logdensity) | ~jnp.isfinite(state.logdensity)
+        ok = _keep_gradient_step(new.logdensity, state.logdensity, monotone)
         accept = jnp.where(noise, mh_accept, ok) | first
         rate = jnp.where(noise, p_accept, ok.astype(p_accept.dtype))
         chosen = jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, state)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import mjx_robust as mr
+from mjx_robust.config import paper_settings
 from mjx_robust.engine import Engine, tempering_schedule
 from mjx_robust.systems.toy.model import failure_posterior, repair_posterior
 
@@ -52,7 +53,16 @@ def test_repair_only_matches_closed_form_repair_posterior():
     sc = mr.scenarios.load("toy-gaussian", dim=2, a=a, design_mean=mu)
     ys = jax.random.normal(jax.random.key(1), (7, 2)) * 1.5
     res = mr.repair_design(
-        sc.problem, ys, jax.random.key(2), sc.config, rounds=3, substeps=150, n_designs=3000, step_size_design=0.2, test_samples=8
+        sc.problem,
+        ys,
+        jax.random.key(2),
+        sc.config,
+        rounds=3,
+        substeps=150,
+        n_designs=3000,
+        step_size_design=0.2,
+        test_samples=8,
+        **paper_settings(),  # the paper's posterior (the robust objective targets another density)
     )
     mean, cov = repair_posterior(np.asarray(ys), a, mu)
     zcheck(res.designs, mean, cov)
@@ -60,7 +70,17 @@ def test_repair_only_matches_closed_form_repair_posterior():
 
 
 def test_compiles_once_per_run_with_tempering_and_quench():
-    sc = mr.scenarios.load("toy-gaussian", rounds=6, substeps=3, quench_rounds=2, tempering=5.0, n_designs=4, n_failures=4, test_samples=8)
+    sc = mr.scenarios.load(
+        "toy-gaussian",
+        rounds=6,
+        substeps=3,
+        quench_rounds=2,
+        tempering=5.0,
+        n_designs=4,
+        n_failures=4,
+        test_samples=8,
+        quench_monotone=False,
+    )
     engine = Engine(sc.problem, sc.config)
     res = engine.run(jax.random.key(0))
     assert engine._round_fn._cache_size() == 1
@@ -86,7 +106,8 @@ def test_dr_never_updates_failures_and_gd_has_no_noise():
     res = mr.predict_and_repair(sc.problem, jax.random.key(3), sc.config, method="dr")
     np.testing.assert_array_equal(np.asarray(res.failures), np.asarray(res.initial_failures))
     # GD is deterministic given its initial populations: two keys with the same init agree
-    eng = Engine(sc.problem, sc.config.replace(method="gd"))
+    # (without the robust objective's fresh prior samples, the one thing a round's key draws for GD)
+    eng = Engine(sc.problem, sc.config.replace(method="gd", repair_prior_samples=0))
     s0 = eng.init(jax.random.key(4))
     r1 = eng.run(jax.random.key(4), state=s0)
     r2 = eng.run(jax.random.key(5), state=s0)
@@ -96,7 +117,9 @@ def test_dr_never_updates_failures_and_gd_has_no_noise():
 def test_best_design_is_argmax_of_tempered_posterior():
     # tempering on, so the round's lambda is neither 0 nor 1: the best design must be the argmax of the
     # engine's own repair posterior at that lambda, against the failures the round repaired against
-    sc = mr.scenarios.load("toy-gaussian", rounds=3, substeps=2, n_designs=8, n_failures=4, tempering=3.0, test_samples=8)
+    sc = mr.scenarios.load(
+        "toy-gaussian", rounds=3, substeps=2, n_designs=8, n_failures=4, tempering=3.0, test_samples=8, **paper_settings()
+    )
     eng = Engine(sc.problem, sc.config)
     key = jax.random.key(6)
     state = eng.init(key)
@@ -148,7 +171,9 @@ def test_resume_from_state_is_identical_to_uninterrupted():
     resumed = Engine(sc.problem, sc.config).run(key, state=saved["state"], start_round=3, history=saved["hist"])
     np.testing.assert_array_equal(np.asarray(full.designs), np.asarray(resumed.designs))
     np.testing.assert_array_equal(np.asarray(full.failures), np.asarray(resumed.failures))
-    for name in ("test_cost_mean", "predicted_cost_max", "best_index"):
+    np.testing.assert_array_equal(np.asarray(full.design), np.asarray(resumed.design))
+    assert full.selection == resumed.selection
+    for name in ("test_cost_mean", "predicted_cost_max", "best_index", "kept_round", "step_size_design"):
         np.testing.assert_array_equal(full.history[name], resumed.history[name])
 
 
@@ -166,9 +191,9 @@ def test_step_size_adaptation_moves_toward_target_and_is_off_by_default():
     )
     fixed = mr.predict_and_repair(sc.problem, jax.random.key(8), sc.config)
     assert np.all(fixed.history["step_size_failure"] == np.float32(3.0))
+    assert np.all(fixed.history["failure_accept"] < 0.3)  # tau = 3 is far too large for MALA here
     adapted = mr.predict_and_repair(sc.problem, jax.random.key(8), sc.config, adapt_step_size=True)
     acc = adapted.history["failure_accept"]
-    assert acc[0] < 0.3  # tau = 3 is far too large for MALA here
     target = sc.config.target_accept_mala
     assert abs(acc[-3:].mean() - target) < 0.15, (acc[-3:], target)
     assert adapted.history["step_size_failure"][-1] < 1.5  # shrank from 3

@@ -206,10 +206,18 @@ class SearchEnv:
         return jnp.sum(self.rollout(x, y).margins)
 
     def cost_and_outputs(self, x: jax.Array, y: jax.Array) -> tuple[jax.Array, dict]:
-        """``(J, {"closest": (n_hide,)})``: the cost and each hider's exact closest approach (m, no gradient)."""
+        """``(J, {"closest": (n_hide,), "soft_margins": (n_hide,)})``: the cost, each hider's exact closest
+        approach (m, no gradient) and its smooth closest approach minus r (the terms of J)."""
         r = self.rollout(x, y)
         closest = closest_approach(jax.lax.stop_gradient(r.hiders), jax.lax.stop_gradient(r.seekers))
-        return jnp.sum(r.margins), {"closest": closest}
+        return jnp.sum(r.margins), {"closest": closest, "soft_margins": r.margins}
+
+    def soft_failure_margin(self, cost: jax.Array, outputs: dict) -> jax.Array:
+        """A differentiable stand-in for :meth:`failure_margin`: the smooth maximum over hiders
+        (sharpness ``b``) of their smooth closest approaches minus ``r`` (``failure="sum"``: J - level)."""
+        if self.failure == "sum":
+            return cost - self.failure_level
+        return jax.nn.logsumexp(self.sharpness * outputs["soft_margins"]) / self.sharpness
 
     def failure_margin(self, cost: jax.Array, outputs: dict) -> jax.Array:
         """The failure margin of an evaluated game (failure iff >= 0), per ``failure``."""

@@ -82,6 +82,7 @@ def make_problem(env: SearchEnv):
         cost=env.cost_and_outputs,
         has_aux=True,
         failure_fn=env.failure_margin,
+        surrogate_fn=env.soft_failure_margin,
         design_prior=priors.SmoothUniform(lo, hi, shape=(env.n_seek, env.n_control, 2), sharpness=sharp),
         failure_prior=priors.SmoothUniform(lo, hi, shape=(env.n_hide, env.n_control, 2), sharpness=sharp),
         failure_level=float(env.failure_level),
