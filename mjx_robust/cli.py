@@ -253,6 +253,10 @@ def _cmd_report(args) -> int:
     expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None
     reasons = read_json(args.missing) if args.missing else None
     text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)
+    if args.efficacy:
+        from mjx_robust.efficacy import efficacy_markdown, efficacy_row
+
+        text = efficacy_markdown([r for r in map(efficacy_row, records) if r is not None]) + "\n" + text
     if args.out:
         atomic_write_bytes(args.out, text.encode())
         print(f"wrote {args.out} ({len(records)} runs)")
@@ -388,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_rp.add_argument("--title", default="Results")
     p_rp.add_argument("--figure", action="append", metavar="MATRIX:LABEL=PATH", help="a figure to show under a matrix's table")
     p_rp.add_argument("--claims", action="store_true", help="add the table of the paper's claims with verdicts")
+    p_rp.add_argument(
+        "--efficacy", action="store_true", help="start with the table of initial vs repaired failure rates on fresh samples (does the repair repair?)"
+    )
     p_rp.add_argument("--expect", choices=("paper",), default=None, help="list which runs of the paper's 8 x 4 x 4 experiment are missing")
     p_rp.add_argument(
         "--missing", default=None, metavar="JSON", help='reasons for missing runs: {"SCENARIO/METHOD-sSEED" or "SCENARIO": "reason"}'

@@ -63,7 +63,7 @@ class RunConfig:
     target_accept_rmh: float = 0.234  # target acceptance rate for RMH when adapting
     adapt_rate: float = 0.5  # per MCMC step and chain: log tau += adapt_rate * (acceptance - target)
     quench_monotone: bool = (
-        True  # noise-free gradient steps (quench, GD, DR) are kept only if they do not lower the log-density (else the chain's step halves)
+        True  # noise-free gradient steps (quench, GD, DR) are kept only if they do not lower the log-density (a kept step grows the chain's step by 20 %, a refused one halves it)
     )
     test_samples: int = 100  # fixed prior samples for the per-round test cost
     stress_samples: int = 100_000  # samples in the stress test

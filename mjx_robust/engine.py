@@ -417,8 +417,9 @@ class Engine:
         Step sizes: each chain starts the round at the population's ``tau``. With ``adapt``
         and a sampling kernel (MALA, RMH) each chain moves ``log tau`` by ``adapt_rate *
         (acceptance - target)`` after every step, and the population's next ``tau`` is the
-        geometric mean of its chains' final ones. A refused noise-free step (monotone
-        quenching) halves that chain's ``tau`` for the rest of the round.
+        geometric mean of its chains' final ones. With monotone noise-free steps (quenching,
+        GD, DR) a chain's ``tau`` grows by 20 % after a kept step and halves after a refused
+        one, for the rest of the round (the population's ``tau`` is left as it was).
         """
         cfg = self.config
         n = _leading(positions)
@@ -439,8 +440,9 @@ class Engine:
 
         def new_log_tau(log_tau, rate, accepted):
             adapted = jnp.where(adapting, jnp.clip(log_tau + cfg.adapt_rate * (rate - jnp.nan_to_num(target)), lo, hi), log_tau)
-            halved = jnp.where(accepted | (not monotone), log_tau, jnp.maximum(log_tau - np.log(2.0), lo))
-            return jnp.where(noise, adapted, halved)
+            # monotone noise-free steps: a kept step grows the chain's tau by 20 %, a refused one halves it
+            driven = jnp.clip(log_tau + jnp.where(accepted, np.log(1.2), -np.log(2.0)), lo, hi)
+            return jnp.where(noise, adapted, driven if monotone else log_tau)
 
         def branch(family):
             def run(positions):

@@ -16,7 +16,10 @@
 #   $OUT/status.txt (which runs are finished, per scenario). At most 8 files come back.
 #
 # SMOKE=1: a tiny version (two scenarios, 2 rounds, 1,000 stress samples) to test it on a CPU.
-# NO_WHEELS=1: use the packages this Python has. SCENARIOS="a b": a subset.
+# NO_WHEELS=1: use the packages this Python has. SCENARIOS="a b": a subset. METHODS=mala,dr and
+# SEEDS=0,1: a smaller matrix. CPU_SCENARIOS="a b": scenarios run on the host's CPU cores instead
+# (JAX_PLATFORMS=cpu, one process per run, XLA on one thread each), beside the GPU ones: the
+# latency-bound pure-JAX games gain nothing from the card. STRESS=N: stress samples (default 1e5).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/gpu_out}
@@ -50,19 +53,31 @@ if [ "${SMOKE:-0}" = 1 ]; then
 else
   SCENARIOS=${SCENARIOS:-"search-6v10 search-12v20 formation-5 formation-10 grid-14 grid-57 f16-gcas push-franka"}
   EXTRA=()
-  STRESS=100000
+  STRESS=${STRESS:-100000}
 fi
+METHODS=${METHODS:-mala,rmh,gd,dr}
+SEEDS=${SEEDS:-0,1,2,3}
+CPU_SCENARIOS=${CPU_SCENARIOS:-}
 
 pids=()
-for s in $SCENARIOS; do
+for s in $SCENARIOS $CPU_SCENARIOS; do
   n=$STRESS
-  case $s in grid-*) [ "${SMOKE:-0}" = 1 ] || n=1000000 ;; esac  # the reference's stress size for power
+  case $s in grid-*) [ "${SMOKE:-0}" = 1 ] || [ -n "${STRESS_SET:-}" ] || n=1000000 ;; esac  # the reference's stress size for power
+  where=gpu
+  case " $CPU_SCENARIOS " in *" $s "*) where=cpu ;; esac
   # leave the last 15 % of the call for stress tests, validation and packing
-  $PY -m mjx_robust.cli matrix "$s" --methods mala,rmh,gd,dr --seeds 0,1,2,3 --runs "$RUNS" \
-    --jobs "$JOBS" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
-    > "$WORK/matrix_$s.log" 2>&1 &
+  if [ $where = cpu ]; then
+    njobs=$(( $(echo "$METHODS" | tr ',' '\n' | wc -l) * $(echo "$SEEDS" | tr ',' '\n' | wc -l) ))
+    JAX_PLATFORMS=cpu $PY -m mjx_robust.cli matrix "$s" --methods "$METHODS" --seeds "$SEEDS" --runs "$RUNS" \
+      --jobs "$njobs" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
+      > "$WORK/matrix_$s.log" 2>&1 &
+  else
+    $PY -m mjx_robust.cli matrix "$s" --methods "$METHODS" --seeds "$SEEDS" --runs "$RUNS" \
+      --jobs "$JOBS" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
+      > "$WORK/matrix_$s.log" 2>&1 &
+  fi
   pids+=($!)
-  echo "[gpu_matrix] started matrix $s (pid $!)"
+  echo "[gpu_matrix] started matrix $s on the $where (pid $!)"
 done
 for p in "${pids[@]}"; do wait "$p"; done
 echo "[gpu_matrix] matrices done after $(($(date +%s) - t_start)) s"
@@ -79,9 +94,9 @@ done
 
 {
   echo "device: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1)"
-  for s in $SCENARIOS; do
-    for m in mala rmh gd dr; do
-      for k in 0 1 2 3; do
+  for s in $SCENARIOS $CPU_SCENARIOS; do
+    for m in ${METHODS//,/ }; do
+      for k in ${SEEDS//,/ }; do
         d=$RUNS/$s/$m-s$k
         st=missing
         [ -f "$d/run.json" ] && st=unfinished

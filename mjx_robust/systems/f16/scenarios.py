@@ -131,6 +131,8 @@ SCENARIOS = [
             "n_designs": 2,
             "n_failures": 2,
             "test_samples": 8,
+            "validation_samples": 8,
+            "repair_prior_samples": 2,
             "stress_samples": 64,
             "stress_batch": 64,
             "before_rounds": 1,

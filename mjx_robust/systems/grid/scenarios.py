@@ -188,6 +188,8 @@ SMOKE = {
     "n_failures": 3,
     "quench_rounds": 1,
     "test_samples": 8,
+    "validation_samples": 8,
+    "repair_prior_samples": 2,
     "stress_samples": 64,
     "stress_batch": 64,
     "before_rounds": 2,

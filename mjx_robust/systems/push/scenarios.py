@@ -158,6 +158,8 @@ SCENARIOS = [
             "tempering": 10.0,
             "grad_clip": 10.0,
             "test_samples": 100,
+            # the validation set and the prior samples of the repair set are MJX episodes too
+            "validation_samples": 128,
             "stress_samples": 10_000,
             "stress_batch": 1_000,
         },
@@ -177,6 +179,8 @@ SCENARIOS = [
             "n_designs": 2,
             "n_failures": 2,
             "test_samples": 4,
+            "validation_samples": 4,
+            "repair_prior_samples": 2,
             "before_rounds": 0,  # one engine compile less (minutes on 2 CPU cores); the CPU runs use it too
             "stress_samples": 8,
             "stress_batch": 8,

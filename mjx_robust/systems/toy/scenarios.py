@@ -37,6 +37,6 @@ SCENARIOS = [
             "quench_rounds": 0,
         },
         record=_record,
-        smoke={"rounds": 3, "substeps": 3, "n_designs": 4, "n_failures": 4, "test_samples": 16},
+        smoke={"rounds": 3, "substeps": 3, "n_designs": 4, "n_failures": 4, "test_samples": 16, "validation_samples": 16, "repair_prior_samples": 2},
     )
 ]
