@@ -12,7 +12,8 @@
     mjx-robust sanity SCENARIO... [--samples N] [--json OUT]
 
 ``--import MODULE`` (repeatable, or ``MJX_ROBUST_IMPORT``) imports a module or ``.py`` file
-that registers scenarios of your own (``mjx_robust.scenarios.register``).
+that registers scenarios of your own (``mjx_robust.scenarios.register``). A run folder never
+names code to run: commands on a run of such a scenario need ``--import`` again.
 
 Errors the user can fix (bad names, keys, values, folders) end with exit code 2
 and one line on stderr, never a traceback.
@@ -77,6 +78,11 @@ def _cmd_list(args) -> int:
     return 0
 
 
+def _shown(path) -> str:
+    """A path for printing: bytes that are not UTF-8 (Linux paths are bytes) as backslash escapes."""
+    return os.fsencode(str(path)).decode("utf-8", "backslashreplace")
+
+
 def _num(value):
     """A summary number for printing: JSON null (a non-finite value) reads as inf."""
     return float("inf") if value is None else value
@@ -111,7 +117,7 @@ def _cmd_run(args) -> int:
         f"{summary['scenario']} {summary['method']} seed {summary['seed']}: "
         f"test cost mean {_g(final, 'test_cost_mean')} max {_g(final, 'test_cost_max')}; "
         f"predicted failures cost {_g(pred, 'min')}..{_g(pred, 'max')}; "
-        f"{_g(summary, 'wall_time_s', '.1f')} s -> {args.out}"
+        f"{_g(summary, 'wall_time_s', '.1f')} s -> {_shown(args.out)}"
     )
     return 0
 
@@ -170,15 +176,17 @@ def _cmd_estimate(args) -> int:
         line += f"; {modes['generic']['count']} generic mode(s)"
         if "signature" in modes:
             line += f", {modes['signature']['count']} signature(s)"
-    print(line + f" -> {args.run_dir}/estimate.json")
+    print(line + f" -> {_shown(args.run_dir)}/estimate.json")
     return 0
 
 
 def _cmd_sanity(args) -> int:
     from mjx_robust import sanity
-    from mjx_robust.runfolder import write_json
+    from mjx_robust.runfolder import check_output_path, write_json
 
     overrides = parse_sets(args.set or [])
+    if args.json:
+        check_output_path(args.json, links=False)  # a device or a link is refused before computing
     rows = []
     print(sanity.MARKDOWN_HEADER)
     for name in args.scenarios:
@@ -186,7 +194,7 @@ def _cmd_sanity(args) -> int:
         rows.append(row)
         print(sanity.markdown_row(row), flush=True)
         if args.json:
-            write_json(args.json, {"band": list(sanity.BAND), "rows": rows})
+            write_json(args.json, {"band": list(sanity.BAND), "rows": rows}, links=False)
     return 0
 
 
@@ -196,7 +204,7 @@ def _cmd_validate(args) -> int:
     report = validate_run(args.run_dir, backend=args.backend, samples=args.samples, seed=args.seed)
     shown = {k: v for k, v in report.items() if isinstance(v, (int, float, str)) and k not in ("scenario", "method")}
     print(
-        f"validation of {args.run_dir} on {args.backend}: "
+        f"validation of {_shown(args.run_dir)} on {args.backend}: "
         + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items())
     )
     return 0
@@ -229,20 +237,25 @@ def _cmd_matrix(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from mjx_robust.experiments import collect, plot_curves, plot_histograms
+    from mjx_robust.experiments import check_figure_path, collect, plot_curves, plot_histograms
 
-    records = collect(args.run_dirs)
-    print(f"wrote {plot_curves(records, args.out, metric=args.metric)}")
+    check_figure_path(args.out, "--out")
     if args.histograms:
-        print(f"wrote {plot_histograms(records, args.histograms)}")
+        check_figure_path(args.histograms, "--histograms")
+    records = collect(args.run_dirs)
+    print(f"wrote {_shown(plot_curves(records, args.out, metric=args.metric))}")
+    if args.histograms:
+        print(f"wrote {_shown(plot_histograms(records, args.histograms))}")
     return 0
 
 
 def _cmd_report(args) -> int:
     from mjx_robust.claims import PAPER_SCENARIOS
     from mjx_robust.experiments import collect, expected_runs, markdown_report
-    from mjx_robust.runfolder import atomic_write_bytes, read_json
+    from mjx_robust.runfolder import atomic_write_bytes, check_output_path, read_json
 
+    if args.out:
+        check_output_path(args.out, links=False)  # a device or a link is refused, not replaced
     records = collect(args.run_dirs)
     figures = {}
     for item in args.figure or []:
@@ -254,8 +267,8 @@ def _cmd_report(args) -> int:
     reasons = read_json(args.missing) if args.missing else None
     text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)
     if args.out:
-        atomic_write_bytes(args.out, text.encode())
-        print(f"wrote {args.out} ({len(records)} runs)")
+        atomic_write_bytes(args.out, text.encode(), links=False)
+        print(f"wrote {_shown(args.out)} ({len(records)} runs)")
     else:
         print(text)
     return 0
@@ -264,7 +277,7 @@ def _cmd_report(args) -> int:
 def _cmd_record(args) -> int:
     from mjx_robust.runner import record_run
 
-    print(f"wrote {record_run(args.run_dir)}")
+    print(f"wrote {_shown(record_run(args.run_dir))}")
     return 0
 
 
@@ -334,11 +347,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_st.add_argument("--devices", default="all", help="'all' (default) or a number of devices to split the samples over")
     p_st.add_argument("--no-before", action="store_true", help="do not also test the initial design (before repair) on the same samples")
     p_st.add_argument("--no-modes", action="store_true", help="do not sort the observed failures into failure modes (a second pass)")
+    _add_import(p_st)
     _add_distributed(p_st)
     p_st.set_defaults(func=_cmd_stress)
 
     p_rec = sub.add_parser("record", help="(re)write the rerun recording of a finished run (e.g. one run with --no-record)")
     p_rec.add_argument("run_dir")
+    _add_import(p_rec)
     p_rec.set_defaults(func=_cmd_record)
 
     p_est = sub.add_parser("estimate", help="failure probability of a finished run's design, with its interval, and its failure modes")
@@ -350,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_est.add_argument("--devices", default="all", help="'all' (default) or a number of devices to shard the particles over")
     p_est.add_argument("--no-modes", action="store_true", help="skip the failure modes")
     p_est.add_argument("--no-record", action="store_true", help="skip modes.rrd (one representative failure per mode)")
+    _add_import(p_est)
     p_est.set_defaults(func=_cmd_estimate)
 
     p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
@@ -359,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_val.add_argument("--samples", type=int, default=1000)
     p_val.add_argument("--seed", type=int, default=None, help="default: the run's seed")
+    _add_import(p_val)
     p_val.set_defaults(func=_cmd_validate)
 
     p_mx = sub.add_parser("matrix", help="run a scenario for several methods and seeds, stress-test each, tabulate")

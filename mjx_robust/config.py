@@ -183,6 +183,25 @@ def _apply(obj: Any, values: Mapping[str, Any]) -> Any:
         raise ConfigError(f"{type(obj).__name__}: {exc}") from exc
 
 
+FLOAT32_MAX = 3.4028234663852886e38  # the engine computes in float32
+FLOAT32_TINY = 1.1754943508222875e-38  # float32's smallest normal number
+
+
+def _finite_float32(key: str, number: float, given: Any) -> float:
+    """``number`` if it is finite and float32 holds it (0, or a magnitude in [FLOAT32_TINY, FLOAT32_MAX]),
+    else a ConfigError: nan, inf and -inf were all stored as null in run.json, and a step size
+    of 1e-46 became 0.0 in float32."""
+    shown = repr(given) if len(repr(given)) <= 60 else repr(given)[:57] + "..."
+    if not math.isfinite(number):
+        raise ConfigError(f"{key} must be a finite number; got {shown}")
+    if number != 0 and not FLOAT32_TINY <= abs(number) <= FLOAT32_MAX:
+        raise ConfigError(
+            f"{key}={shown} is outside float32's range (magnitudes {FLOAT32_TINY:.4g} to {FLOAT32_MAX:.4g}, or 0): "
+            "the engine computes in float32, where it would become 0 or inf"
+        )
+    return number
+
+
 def parse_value(key: str, value: Any, kind: type) -> Any:
     """Coerce ``value`` (possibly a command-line string) to ``kind``, or raise ConfigError."""
     if kind is bool:
@@ -216,17 +235,21 @@ def parse_value(key: str, value: Any, kind: type) -> Any:
     if kind is float:
         if isinstance(value, bool):
             raise ConfigError(f"{key} must be a number; got {value!r}")
+        number = None
         if isinstance(value, (int, float)):
-            return float(value)
-        if isinstance(value, str):
-            lowered = value.strip().lower()
-            if lowered in ("none", "off"):
-                return 0.0
             try:
-                return float(lowered)
+                number = float(value)
+            except OverflowError:
+                raise ConfigError(f"{key} must be a finite number within float32's range; got a {len(str(value))}-digit integer") from None
+        elif isinstance(value, str):
+            # no words for numbers: "none"/"off" once read as 0.0 (failure_level=none made every sample fail)
+            try:
+                number = float(value.strip().lower())
             except ValueError:
                 pass
-        raise ConfigError(f"{key} must be a number; got {value!r}")
+        if number is None:
+            raise ConfigError(f"{key} must be a number; got {value!r}")
+        return _finite_float32(key, number, value)
     if kind is str:
         if isinstance(value, str):
             return value

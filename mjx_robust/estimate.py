@@ -367,6 +367,31 @@ def _check_budget(budget: Any) -> int:
     return int(budget)
 
 
+_INT_OPTIONS = ("batch", "keep", "components", "seed", "particles", "moves", "max_levels")
+_FLOAT_OPTIONS = ("defensive", "scale", "ess_fraction", "p0", "step_size")
+_STR_OPTIONS = ("kernel", "smoothing")
+
+
+def _check_option_types(method: str, opts: dict[str, Any]) -> None:
+    """Each option has its kind (an integer, a finite number, a name; ``None`` where the default is
+    chosen from the budget), so that a string or a negative seed is a ConfigError, not a traceback."""
+    for name, value in opts.items():
+        if value is None and _OPTIONS[method].get(name, 0) is None:
+            continue
+        if name in _INT_OPTIONS:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ConfigError(f"{method}: {name} must be an integer; got {value!r}")
+            if name == "seed" and not 0 <= int(value) < 2**64:
+                raise ConfigError(f"{method}: seed (of the proposal's clustering) must be in [0, 2**64); got {value!r}")
+            if name == "max_levels" and int(value) < 1:
+                raise ConfigError(f"{method}: max_levels must be an integer >= 1; got {value!r}")
+        elif name in _FLOAT_OPTIONS:
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(float(value)):
+                raise ConfigError(f"{method}: {name} must be a finite number; got {value!r}")
+        elif name in _STR_OPTIONS and not isinstance(value, str):
+            raise ConfigError(f"{method}: {name} must be a name; got {value!r}")
+
+
 def _resolve_options(method: str, budget: int, options: dict[str, Any], devices: int) -> dict[str, Any]:
     if method not in METHODS:
         raise ConfigError(f"unknown estimation method {method!r}; choose one of {', '.join(METHODS)}")
@@ -375,6 +400,7 @@ def _resolve_options(method: str, budget: int, options: dict[str, Any], devices:
     if unknown:
         raise ConfigError(f"method {method!r} has no option(s) {unknown}; it takes {sorted(allowed)}")
     opts = {**allowed, **options}
+    _check_option_types(method, opts)
     if method in ("mc", "is"):
         for name in ("batch", "keep"):
             if not (isinstance(opts[name], (int, np.integer)) and opts[name] >= 1):
@@ -628,10 +654,17 @@ def _is_summary(raw: dict, budget: int, opts: dict) -> dict:
         "max_weight_share": float(wf.max() / wf.sum()) if wf.sum() > 0 else math.nan,
         "interval_lognormal": list(lognormal_interval(p, var)) if p > 0 else [0.0, math.nan],
     }
+    interval, kind = (max(0.0, p - Z95 * se), min(1.0, p + Z95 * se)), "delta"
+    if not f.any():
+        # no failure drawn: the delta interval collapses to [0, 0]. The proposal is a defensive
+        # mixture, a draw from the prior with probability `defensive`, so P(a draw fails) >= defensive * P;
+        # the exact (Clopper-Pearson) bound for 0 of n bounds that rate, hence P
+        interval = (0.0, min(1.0, clopper_pearson_interval(0, n)[1] / float(opts["defensive"])))
+        kind = "clopper-pearson/defensive (no failure drawn)"
     return {
         "p": p,
-        "interval": (max(0.0, p - Z95 * se), min(1.0, p + Z95 * se)),
-        "interval_kind": "delta",
+        "interval": interval,
+        "interval_kind": kind,
         "simulator_calls": n,
         "gradient_calls": 0,
         "ess": float(p * (1 - p) / var) if var > 0 else 0.0,

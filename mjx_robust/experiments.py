@@ -14,12 +14,14 @@ interrupts them at a round boundary (their checkpoints resume on the next call).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -112,6 +114,12 @@ def run_matrix(
     if bad:
         raise ConfigError(f"unknown methods {bad}; known: {', '.join(METHODS)}")
     seeds = _parse_list(seeds, int, "--seeds")
+    for what, items in (("--methods", methods), ("--seeds", seeds)):
+        repeated = sorted({str(i) for i in items if items.count(i) > 1})
+        if repeated:  # one folder per (method, seed): a repeat would be two writers of one folder, counted twice
+            raise ConfigError(f"{what} names {', '.join(repeated)} more than once (e.g. 0 and 00 are one seed); give each once")
+    if deadline_s is not None and not math.isfinite(deadline_s):
+        raise ConfigError(f"--deadline-s must be a finite number of seconds; got {deadline_s}")
     if jobs < 1:
         raise ConfigError(f"--jobs must be >= 1; got {jobs}")
     if stress_samples < 0:
@@ -153,6 +161,11 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
     pending = list(todo)
     running: list[tuple[subprocess.Popen, Path]] = []
     failed = []
+    # the runs are in their own sessions (a terminal's Ctrl-C reaches them once, through us): SIGTERM
+    # to the matrix is passed on to them too, and the matrix waits for them, so none is left running
+    previous_term = None
+    if threading.current_thread() is threading.main_thread():
+        previous_term = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         while pending or running:
             while pending and len(running) < jobs and (t_end is None or time.monotonic() < t_end):
@@ -192,8 +205,37 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
         for proc, _ in running:
             os.killpg(proc.pid, signal.SIGINT)
         raise
+    except _Terminated:
+        log(f"terminated: stopping {len(running)} runs (they resume from their checkpoints)")
+        _stop(running, signal.SIGTERM)
+        raise SystemExit(128 + signal.SIGTERM) from None
+    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
     if failed:
         raise RunDirError(f"{len(failed)} runs failed; see their logs: {', '.join(str(f.parent / (f.name + '.log')) for f in failed)}")
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived while the matrix's runs were going."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated
+
+
+def _stop(running, sig, timeout: float = 30.0) -> None:
+    """Send ``sig`` to every running run's process group and wait for them (SIGKILL after ``timeout``)."""
+    for proc, _ in running:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+    for proc, _ in running:
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 # -- reading runs back ---------------------------------------------------------------------------
@@ -271,6 +313,7 @@ def collect(paths: Iterable[str | os.PathLike]) -> list[RunRecord]:
         extras = {}
         for name, path in (("stress", rf.stress), ("validation", rf.validation), ("estimate", rf.estimate)):
             extras[name] = io.read_json(path) if path.exists() else None
+        _check_contents(rf, summary, extras)
         records.append(
             RunRecord(
                 folder=folder,
@@ -287,6 +330,81 @@ def collect(paths: Iterable[str | os.PathLike]) -> list[RunRecord]:
     if not records:
         raise RunDirError(f"no finished runs (summary.json) under {', '.join(str(p) for p in paths)}")
     return records
+
+
+def _is_number(v: Any) -> bool:
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))  # null: a non-finite number
+
+
+def _check_contents(rf: RunFolder, summary: Mapping[str, Any], extras: Mapping[str, Any]) -> None:
+    """The JSON a report and a plot read has the types they use (valid JSON with the wrong contents
+    is a RunDirError naming the file and the key, not a traceback)."""
+
+    def need(where: Path, data: Mapping[str, Any], key: str, kind: str, optional: bool = False) -> None:
+        if key not in data:
+            if optional:
+                return
+            raise RunDirError(f"{where} lacks {key!r}: not a complete mjx_robust file")
+        v = data[key]
+        ok = {
+            "object": isinstance(v, Mapping),
+            "number": _is_number(v),
+            "pair": isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v),
+            "numbers": isinstance(v, list) and all(_is_number(x) for x in v),
+        }[kind]
+        if not ok:
+            shown = repr(v) if len(repr(v)) < 60 else repr(v)[:57] + "..."
+            raise RunDirError(f"{where}: {key} must be {'an' if kind == 'object' else 'a'} {_KINDS[kind]}, not {shown}")
+
+    need(rf.summary, summary, "predicted_failure_costs", "object")
+    need(rf.summary, summary, "device", "object", optional=True)
+    for key in ("wall_time_s",):
+        need(rf.summary, summary, key, "number", optional=True)
+    for key in summary["final"]:
+        need(rf.summary, summary["final"], key, "number")
+    for key in ("min", "mean", "max"):
+        need(rf.summary, summary["predicted_failure_costs"], key, "number", optional=True)
+    stress = extras.get("stress")
+    if stress is not None:
+        need(rf.stress, stress, "observed", "object")
+        need(rf.stress, stress, "device", "object", optional=True)
+        for key in ("p_worse_than_predicted", "failure_rate", "samples"):
+            need(rf.stress, stress, key, "number", optional=True)
+        need(rf.stress, stress, "failure_rate_ci95", "pair", optional=True)
+        for key in ("mean", "q50", "q99", "max"):
+            need(rf.stress, stress["observed"], key, "number", optional=True)
+        if "histogram" in stress:
+            need(rf.stress, stress, "histogram", "object")
+            for key in ("edges", "after"):
+                need(rf.stress, stress["histogram"], key, "numbers")
+            need(rf.stress, stress["histogram"], "before", "numbers", optional=True)
+            h = stress["histogram"]
+            if len(h["edges"]) != len(h["after"]) + 1 or ("before" in h and len(h["before"]) != len(h["after"])):
+                raise RunDirError(f"{rf.stress}: histogram has {len(h['edges'])} edges for {len(h['after'])} bins")
+    estimate = extras.get("estimate")
+    if estimate is not None:
+        need(rf.estimate, estimate, "p", "number", optional=True)
+        if estimate.get("interval") is not None:
+            need(rf.estimate, estimate, "interval", "pair")
+
+
+_KINDS = {"object": "JSON object", "number": "number", "pair": "pair of numbers [low, high]", "numbers": "list of numbers"}
+
+
+def check_figure_path(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` names a figure format matplotlib writes (by its suffix), else a ConfigError (before any work)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    formats = Figure().canvas.get_supported_filetypes()
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in formats:
+        raise ConfigError(
+            f"{what} {path}: unknown figure format {('.' + suffix) if suffix else '(no suffix)'}; use one of {', '.join('.' + f for f in sorted(formats))}"
+        )
+    return Path(path)
 
 
 def aggregate(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
@@ -455,6 +573,10 @@ def plot_curves(
     records: Sequence[RunRecord], out: str | os.PathLike, metric: str = "test_cost_mean", log_scale: bool | None = None
 ) -> Path:
     """Training curves, one panel per matrix: mean over seeds with the min/max band, per method (PNG)."""
+    check_figure_path(out)
+    if not any(metric in r.history for r in records):
+        known = sorted({k for r in records for k in r.history})
+        raise ConfigError(f"no run has the metric {metric!r} in its history; known: {', '.join(known) or '(no history)'}")
     groups = _groups(records)
     fig, axes = _panels(len(groups))
     for ax, (name, group) in zip(axes[0], groups.items()):
@@ -475,6 +597,7 @@ def plot_curves(
 
 def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Path:
     """Stress-test cost histograms of the initial and the repaired design, per run of each matrix (PNG)."""
+    check_figure_path(out, "--histograms")
     groups = {k: [r for r in g if r.stress and "histogram" in r.stress] for k, g in _groups(records).items()}
     groups = {k: g for k, g in groups.items() if g}
     if not groups:

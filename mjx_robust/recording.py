@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -34,28 +33,31 @@ CURVES = (
 
 @contextlib.contextmanager
 def recording(path: str | os.PathLike, application_id: str = "mjx_robust") -> Iterator[Any]:
-    """Open a rerun recording that streams to ``path`` (written atomically on exit)."""
+    """Open a rerun recording for ``path``; on exit it is written atomically.
+
+    The recording is streamed into memory (rerun's binary stream), not through rerun's file
+    writer, which only logs its errors (a full disk or a file-size limit gave a torn file, or
+    a hang): the bytes are checked (not empty) and written with
+    :func:`mjx_robust.runfolder.atomic_write_bytes`, so a failed write is a RunDirError and
+    the previous file at ``path`` stays as it was.
+    """
     import rerun as rr
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    rec = rr.RecordingStream(application_id)
-    try:
-        with rec:
-            rr.save(tmp, recording=rec)
-            yield rec
-            rec.flush()
-        rec.disconnect()
-        from mjx_robust.runfolder import file_mode, fsync_dir
+    from mjx_robust.errors import RunDirError
+    from mjx_robust.runfolder import atomic_write_bytes, check_output_path
 
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, path)
-        fsync_dir(path.parent)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    path = Path(path)
+    check_output_path(path)  # a device or FIFO in its place is refused before the drawing
+    rec = rr.RecordingStream(application_id)
+    stream = rec.binary_stream()
+    with rec:
+        yield rec
+    rec.flush()
+    data = stream.read(flush=True)
+    rec.disconnect()
+    if not data:
+        raise RunDirError(f"cannot write {path}: rerun produced an empty recording")
+    atomic_write_bytes(path, bytes(data))
 
 
 def log_history(history: Mapping[str, Any]) -> None:

@@ -18,7 +18,12 @@ Layout of a run folder::
 
 Every file is written to a temporary name in the same folder, fsynced, renamed into
 place and the folder fsynced, so a crash leaves either the old file or the new one,
-never a torn one (the per-round checkpoint and round log are fsynced at most once a
+never a torn one; a file is only ever replaced if it is a regular file or a link (a device, a FIFO
+or a folder in its place is refused), and only regular files are read (a FIFO would block). A
+writer holds the folder's lock (:meth:`RunFolder.lock`, ``fcntl.flock`` on ``.lock``, released when
+the process ends however it ends); a second writer is refused with the holder's pid. An ``.npz``
+whose members would inflate past :data:`MAX_NPZ_BYTES` is refused before it is inflated. The
+per-round checkpoint and round log are fsynced at most once a
 second and after the last round: a killed process loses no finished round, a power
 loss at most the last second of them); a temporary left by a kill is removed by the next command that
 writes (:meth:`RunFolder.prepare`). Ctrl-C during a write is held until the file is
@@ -33,10 +38,13 @@ are kept in ``<name>/__paths__`` for people reading the file.
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import math
 import os
 import signal
+import stat
 import tempfile
 import threading
 import zlib
@@ -66,7 +74,17 @@ __all__ = [
     "KNOWN_FILES",
     "file_mode",
     "fsync_dir",
+    "check_output_path",
+    "MAX_NPZ_BYTES",
+    "LOCK_FILE",
 ]
+
+#: the lock a writer holds (see :meth:`RunFolder.lock`)
+LOCK_FILE = ".lock"
+
+#: the most bytes an ``.npz`` may inflate to (all members together; ``MJX_ROBUST_MAX_NPZ_BYTES`` raises it)
+MAX_NPZ_BYTES = 1 << 29
+
 
 #: every file a run folder may hold (temporaries of these are cleaned up)
 KNOWN_FILES = (
@@ -80,6 +98,9 @@ KNOWN_FILES = (
     "validation.json",
     "estimate.json",
     "failures.rrd",
+    "estimate_failures.npz",
+    "modes.rrd",
+    LOCK_FILE,
 )
 
 
@@ -144,11 +165,44 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes, durable: bool = True) -> None:
+def _kind(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISLNK, "a symbolic link"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def check_output_path(path: str | os.PathLike, links: bool = True) -> Path:
+    """``path`` may be replaced by a new file: it is absent or a regular file (or, with ``links``,
+    a symbolic link: the link is replaced, never what it points to); else a RunDirError."""
+    path = Path(path)
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return path
+    except OSError as exc:
+        raise RunDirError(f"cannot write {path}: {_why(exc)}") from exc
+    if stat.S_ISREG(mode) or (links and stat.S_ISLNK(mode)):
+        return path
+    raise RunDirError(f"{path} is {_kind(mode)}, not a regular file: refusing to replace it (name a new or regular file)")
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, durable: bool = True, links: bool = True) -> None:
     """Write ``data`` to ``path`` atomically and, unless ``durable=False``, durably: the file and then
-    its folder are fsynced (without, the rename still protects against a killed process, not a power loss)."""
+    its folder are fsynced (without, the rename still protects against a killed process, not a power loss).
+
+    Only a regular file (or, with ``links``, a symbolic link) is replaced: a device, FIFO or folder at
+    ``path`` is refused (:func:`check_output_path`)."""
     path = Path(path)
     ensure_folder(path.parent)
+    check_output_path(path, links=links)
     with deferred_interrupt():
         try:
             fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
@@ -190,17 +244,38 @@ def jsonable(value: Any) -> Any:
     return value
 
 
-def write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> None:
-    atomic_write_bytes(path, (json.dumps(jsonable(data), indent=2, sort_keys=False) + "\n").encode())
+def write_json(path: str | os.PathLike, data: Mapping[str, Any], links: bool = True) -> None:
+    atomic_write_bytes(path, (json.dumps(jsonable(data), indent=2, sort_keys=False) + "\n").encode(), links=links)
+
+
+def open_regular(path: str | os.PathLike):
+    """``path`` opened for reading in binary mode if it is a regular file (links followed), else a
+    RunDirError; a FIFO or a device is refused without blocking on it."""
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError as exc:
+        raise RunDirError(f"{path} does not exist") from exc
+    except OSError as exc:
+        raise RunDirError(f"{path} is not readable ({_why(exc)})") from exc
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise RunDirError(f"{path} is {_kind(mode)}, not a regular file: not readable as a run file")
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return os.fdopen(fd, "rb")
 
 
 def read_json(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     try:
-        with open(path, "rb") as fh:
+        with open_regular(path) as fh:
             data = json.load(fh)
-    except FileNotFoundError as exc:
-        raise RunDirError(f"{path} does not exist") from exc
+    except RunDirError:
+        raise
     except OSError as exc:
         raise RunDirError(f"{path} is not readable ({_why(exc)})") from exc
     except (ValueError, RecursionError) as exc:  # JSONDecodeError, UnicodeDecodeError
@@ -219,15 +294,60 @@ def write_npz(path: str | os.PathLike, arrays: Mapping[str, Any], durable: bool 
         atomic_write_bytes(path, buf.getvalue(), durable=durable)
 
 
-def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    path = Path(path)
+def max_npz_bytes() -> int:
+    """The inflated size an ``.npz`` may have: :data:`MAX_NPZ_BYTES`, or ``MJX_ROBUST_MAX_NPZ_BYTES``."""
+    text = os.environ.get("MJX_ROBUST_MAX_NPZ_BYTES", "").strip()
+    if not text:
+        return MAX_NPZ_BYTES
     try:
-        with np.load(path, allow_pickle=False) as data:
-            if not hasattr(data, "files"):
-                raise ValueError("a single .npy array, not an .npz archive")
-            return {k: data[k] for k in data.files}
-    except FileNotFoundError as exc:
-        raise RunDirError(f"{path} does not exist") from exc
+        value = int(float(text))
+    except (ValueError, OverflowError):
+        raise RunDirError(f"MJX_ROBUST_MAX_NPZ_BYTES must be a number of bytes; got {text!r}") from None
+    if value < 1:
+        raise RunDirError(f"MJX_ROBUST_MAX_NPZ_BYTES must be >= 1; got {text!r}")
+    return value
+
+
+def _check_npz_size(fh, path: Path, limit: int) -> None:
+    """Refuse an archive whose members inflate past ``limit`` bytes (the zip headers' sizes and
+    each array's own header: both are read before anything is inflated)."""
+    import zipfile
+
+    with zipfile.ZipFile(fh) as archive:
+        total_zip = total_npy = 0
+        for info in archive.infolist():
+            total_zip += info.file_size
+            if total_zip > limit:
+                break
+            with archive.open(info) as member:
+                version = np.lib.format.read_magic(member)
+                read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                shape, _, dtype = read_header(member, max_header_size=10000)
+                total_npy += int(np.prod(shape, dtype=object)) * dtype.itemsize
+            if total_npy > limit:
+                break
+    total = max(total_zip, total_npy)
+    if total > limit:
+        raise RunDirError(
+            f"{path} would inflate to more than {limit} bytes ({total_zip} by its zip headers, {total_npy} by its arrays' headers): "
+            "refused (a compression bomb?); if the file is yours, raise the limit with MJX_ROBUST_MAX_NPZ_BYTES"
+        )
+
+
+def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The arrays of ``path`` (an ``.npz`` without pickles, at most :func:`max_npz_bytes` inflated)."""
+    path = Path(path)
+    limit = max_npz_bytes()
+    try:
+        with open_regular(path) as fh:
+            _check_npz_size(fh, path, limit)
+            fh.seek(0)
+            with np.load(fh, allow_pickle=False) as data:
+                if not hasattr(data, "files"):
+                    raise ValueError("a single .npy array, not an .npz archive")
+                return {k: data[k] for k in data.files}
+    except RunDirError:
+        raise
     except OSError as exc:
         raise RunDirError(f"{path} is not readable ({_why(exc)})") from exc
     except Exception as exc:  # BadZipFile (truncated, bad CRC), ValueError (damaged header), EOFError, zlib.error, KeyError
@@ -298,6 +418,60 @@ class RunFolder:
     estimate = property(lambda self: self.path / "estimate.json")
     recording = property(lambda self: self.path / "failures.rrd")
 
+    # -- the writer's lock ----------------------------------------------------------------
+    @contextlib.contextmanager
+    def lock(self, command: str = "mjx-robust") -> Iterator[None]:
+        """Hold the folder's exclusive lock while writing it (creates the folder).
+
+        An OS lock (``fcntl.flock``) on ``.lock`` in the folder: the kernel releases it when the
+        process ends, killed or not, so a stale lock never blocks. A second writer gets a
+        RunDirError naming the holder's pid at once (no waiting). The file holds the holder's pid
+        and command, and is removed when the lock is released.
+        """
+        ensure_folder(self.path)
+        path = self.path / LOCK_FILE
+        while True:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0), file_mode())
+            except OSError as exc:
+                if exc.errno == errno.ELOOP:
+                    raise RunDirError(f"{path} is a symbolic link, not this folder's lock: remove it") from exc
+                raise RunDirError(f"cannot write in {self.path}: {_why(exc)}") from exc
+            try:
+                if not stat.S_ISREG(os.fstat(fd).st_mode):
+                    raise RunDirError(f"{path} is {_kind(os.fstat(fd).st_mode)}, not this folder's lock: remove it")
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError as exc:
+                    if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                        raise RunDirError(f"cannot lock {path}: {_why(exc)}") from exc
+                    raise RunDirError(
+                        f"{self.path} is being written by another process ({_holder(fd)}); "
+                        "wait for it to end (or stop it), one writer at a time"
+                    ) from None
+                try:  # the file locked is still the one at the path (a holder removes it when it lets go)
+                    here, now = os.fstat(fd), os.stat(path)
+                    same = (here.st_dev, here.st_ino) == (now.st_dev, now.st_ino)
+                except FileNotFoundError:
+                    same = False
+            except BaseException:
+                os.close(fd)
+                raise
+            if same:
+                break
+            os.close(fd)
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()} {command}\n".encode())
+        except OSError:  # the pid is for the message only
+            pass
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+            os.close(fd)
+
     # -- state ---------------------------------------------------------------------------
     def is_finished(self) -> bool:
         return self.summary.exists()
@@ -342,21 +516,37 @@ class RunFolder:
     def read_populations(self) -> dict[str, np.ndarray]:
         return read_npz(self.populations)
 
-    def read_history(self) -> dict[str, np.ndarray]:
-        return read_npz(self.history) if self.history.exists() else {}
+    def read_history(self, required: bool = False) -> dict[str, np.ndarray]:
+        """``history.npz``: one numeric 1-D array per key (``{}`` when absent, unless ``required``)."""
+        if not required and not self.history.exists():
+            return {}
+        history = read_npz(self.history)
+        for name, values in history.items():
+            if values.ndim != 1 or values.dtype.kind not in "biuf":
+                raise RunDirError(f"{self.history}: {name} must be a 1-D array of numbers, not {values.dtype}{list(values.shape)}")
+        return history
 
     # -- checkpoints ---------------------------------------------------------------------
     def write_checkpoint(
-        self, state: Any, next_round: int, elapsed: float, history: Mapping[str, Any] | None = None, durable: bool = True
+        self,
+        state: Any,
+        next_round: int,
+        elapsed: float,
+        history: Mapping[str, Any] | None = None,
+        durable: bool = True,
+        identity: str | None = None,
     ) -> None:
         """The engine state after round ``next_round - 1`` (``durable``: see :func:`atomic_write_bytes`).
 
         The history goes to the round log (:meth:`append_round`), one line per round;
         ``history`` here is only for callers that keep no log (it is stored whole).
+        ``identity``: the run's identity (``runner.run_identity``), checked on resume.
         """
         arrays = state_arrays(state)
         arrays["next_round"] = np.asarray(next_round)
         arrays["elapsed"] = np.asarray(elapsed)
+        if identity is not None:
+            arrays["run_identity"] = np.asarray(identity)
         for name, values in (history or {}).items():
             arrays[f"history/{name}"] = np.asarray(values, dtype=np.float64)
         write_npz(self.checkpoint, arrays, durable=durable)
@@ -404,8 +594,11 @@ class RunFolder:
         if need == 0:
             return []
         try:
-            raw = self.rounds.read_bytes()
-        except FileNotFoundError as exc:
+            with open_regular(self.rounds) as fh:
+                raw = fh.read()
+        except RunDirError as exc:
+            if self.rounds.exists() or self.rounds.is_symlink():
+                raise
             raise RunDirError(
                 f"{self.rounds} is missing but {self.checkpoint.name} is at round {need}: "
                 f"remove {self.checkpoint} to restart the run from round 0"
@@ -433,15 +626,25 @@ class RunFolder:
         return rows
 
     def read_checkpoint(
-        self, problem: Any, history_keys, *, n_designs: int | None = None, n_failures: int | None = None, rounds: int | None = None
+        self,
+        problem: Any,
+        history_keys,
+        *,
+        n_designs: int | None = None,
+        n_failures: int | None = None,
+        rounds: int | None = None,
+        identity: str | None = None,
     ) -> tuple[Any, int, dict[str, list[float]], float]:
         """``(state, next_round, history, elapsed)`` of the last checkpoint, checked against ``problem``'s
-        priors (and, when given, the population sizes and the number of rounds)."""
+        priors (and, when given, the population sizes, the number of rounds and the run's ``identity``:
+        a checkpoint of another run is refused)."""
         ck = read_npz(self.checkpoint)
-        for key in ("next_round", "elapsed", "step_size_design", "step_size_failure", "best_index"):
+        if identity is not None:
+            check_identity(ck, identity, self.checkpoint)
+        for key in ("next_round", "elapsed"):
             if key not in ck:
                 raise RunDirError(f"{self.checkpoint} lacks {key!r}: not a checkpoint of this version")
-        for key in ("next_round", "elapsed", "step_size_design", "step_size_failure", "best_index"):
+        for key in ("next_round", "elapsed"):
             if ck[key].shape != () or ck[key].dtype.kind not in "iuf":
                 raise RunDirError(f"{self.checkpoint}: {key} must be a number, not {ck[key].dtype}{list(ck[key].shape)}")
         start = int(ck["next_round"])
@@ -472,11 +675,22 @@ class RunFolder:
             before_failures=unflatten_tree(pops, "before_failures", y_like, lead=_lead(pops, "before_failures"), where=where),
             design=unflatten_tree(pops, "design", x_like, where=where),
             failures=unflatten_tree(pops, "failures", y_like, lead=_lead(pops, "failures"), where=where),
-            history=read_npz(self.history),  # a finished run has one: a recording without curves is not a recording
+            history=self.read_history(required=True),  # a finished run has one: a recording without curves is not a recording
         )
 
 
 _KIND_NAMES = {str: "a string", int: "an integer", Mapping: "a JSON object"}
+
+
+def _holder(fd: int) -> str:
+    """``pid N (command)`` from a held lock file, as far as it says."""
+    try:
+        text = os.pread(fd, 200, 0).decode(errors="replace").split()
+    except OSError:
+        text = []
+    if text and text[0].isdigit():
+        return f"pid {text[0]}" + (f", {' '.join(text[1:])}" if len(text) > 1 else "")
+    return "pid unknown"
 
 
 def _is_temporary(name: str) -> bool:
@@ -489,15 +703,24 @@ def _lead(arrays: Mapping[str, np.ndarray], name: str) -> int | None:
     return int(first.shape[0]) if first is not None and first.ndim else None
 
 
+#: the engine state's PyTree fields: name -> (which prior's structure, leading axis: a RunConfig
+#: field or a number); every other field of ``EngineState`` is one array, stored under its name
+STATE_TREES: dict[str, tuple[str, str | int]] = {"designs": ("design", "n_designs"), "failures": ("failure", "n_failures")}
+
+
 def state_arrays(state: Any) -> dict[str, np.ndarray]:
-    """An engine state as flat arrays (designs/i, failures/i, step sizes, best index)."""
+    """An engine state as flat arrays: each field of ``EngineState`` in turn (PyTree fields as
+    ``name/i`` leaves, :data:`STATE_TREES`; the others as one array each)."""
     from mjx_robust import sharding
 
     state = sharding.to_host(state)
-    arrays = flatten_trees({"designs": state.designs, "failures": state.failures})
-    arrays["step_size_design"] = np.asarray(state.step_size_design)
-    arrays["step_size_failure"] = np.asarray(state.step_size_failure)
-    arrays["best_index"] = np.asarray(state.best_index)
+    arrays: dict[str, np.ndarray] = {}
+    for name in state._fields:
+        value = getattr(state, name)
+        if name in STATE_TREES:
+            arrays.update(flatten_trees({name: value}))
+        else:
+            arrays[name] = np.asarray(jax.device_get(value))
     return arrays
 
 
@@ -514,22 +737,64 @@ def load_state(
 
     from mjx_robust.engine import EngineState
 
-    n_x = n_designs if n_designs is not None else _lead(arrays, "designs")
-    n_y = n_failures if n_failures is not None else _lead(arrays, "failures")
-    designs = unflatten_tree(arrays, "designs", problem.design_shape(), lead=n_x, where=where)
-    failures = unflatten_tree(arrays, "failures", problem.failure_shape(), lead=n_y, where=where)
+    sizes = {
+        "n_designs": n_designs if n_designs is not None else _lead(arrays, "designs"),
+        "n_failures": n_failures if n_failures is not None else _lead(arrays, "failures"),
+    }
+    likes = {"design": problem.design_shape(), "failure": problem.failure_shape()}
     prefix = f"{where}: " if where is not None else ""
+    values: dict[str, Any] = {}
+    for name in EngineState._fields:
+        if name in STATE_TREES:
+            prior, lead = STATE_TREES[name]
+            tree = unflatten_tree(arrays, name, likes[prior], lead=sizes.get(lead, lead) if isinstance(lead, str) else lead, where=where)
+            values[name] = jax.tree.map(jnp.asarray, tree)
+        elif name in arrays:
+            values[name] = arrays[name]
+        else:
+            raise RunDirError(f"{where} lacks {name!r}: not a checkpoint of this version")
     for key in ("step_size_design", "step_size_failure"):
-        value = np.asarray(arrays[key], dtype=np.float64)
-        if value.shape != () or not (math.isfinite(float(value)) and float(value) > 0):
-            raise RunDirError(f"{prefix}{key} must be a positive finite number, not {arrays[key]!r}")
-    best = np.asarray(arrays["best_index"])
-    if best.shape != () or best.dtype.kind not in "iu" or not (n_x is None or 0 <= int(best) < n_x):
-        raise RunDirError(f"{prefix}best_index must be a design's index (0..{n_x}), not {arrays['best_index']!r}")
-    return EngineState(
-        designs=jax.tree.map(jnp.asarray, designs),
-        failures=jax.tree.map(jnp.asarray, failures),
-        step_size_design=jnp.asarray(arrays["step_size_design"], jnp.float32),
-        step_size_failure=jnp.asarray(arrays["step_size_failure"], jnp.float32),
-        best_index=jnp.asarray(arrays["best_index"], jnp.int32),
-    )
+        if key in values:
+            value = np.asarray(values[key])
+            if value.shape != () or value.dtype.kind not in "iuf" or not (math.isfinite(float(value)) and float(value) > 0):
+                raise RunDirError(f"{prefix}{key} must be a positive finite number, not {values[key]!r}")
+            values[key] = jnp.asarray(value, jnp.float32)
+    if "best_index" in values:
+        best, n_x = np.asarray(values["best_index"]), sizes["n_designs"]
+        if best.shape != () or best.dtype.kind not in "iu" or not (n_x is None or 0 <= int(best) < n_x):
+            raise RunDirError(f"{prefix}best_index must be a design's index (0..{n_x}), not {values['best_index']!r}")
+        values["best_index"] = jnp.asarray(best, jnp.int32)
+    return EngineState(**{name: v if name in STATE_TREES else jnp.asarray(v) for name, v in values.items()})
+
+
+def check_identity(arrays: Mapping[str, np.ndarray], identity: str, where: Path) -> None:
+    """Refuse a checkpoint that another run wrote: its stored ``run_identity`` (canonical JSON of
+    the scenario, seed, configuration and parameters) must be ``identity``."""
+    restart = f"remove {where} and {where.with_name('rounds.jsonl').name} to restart the run from round 0, or choose another --out"
+    stored = arrays.get("run_identity")
+    if stored is None or stored.shape != () or stored.dtype.kind != "U":
+        raise RunDirError(f"{where} does not say which run it belongs to (a checkpoint of an older version?): {restart}")
+    stored = str(stored)
+    if stored == identity:
+        return
+    try:
+        was, now = _flat_identity(json.loads(stored)), _flat_identity(json.loads(identity))
+    except (ValueError, TypeError, AttributeError):
+        raise RunDirError(f"{where}: its run identity is not readable (damaged?): {restart}") from None
+    diff = [k for k in sorted(set(was) | set(now)) if json.dumps(was.get(k, "(absent)")) != json.dumps(now.get(k, "(absent)"))]
+    shown = "; ".join(f"{k}={_show(was.get(k, '(absent)'))}, not {_show(now.get(k, '(absent)'))}" for k in diff[:3])
+    raise RunDirError(f"{where} belongs to another run (it was written with {shown or 'other settings'}): {restart}")
+
+
+def _flat_identity(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, Mapping):
+            out.update(_flat_identity(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _show(value: Any) -> str:
+    return json.dumps(value) if not isinstance(value, str) else repr(value)

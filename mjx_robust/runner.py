@@ -9,8 +9,11 @@ finished run back (the folder format itself is :mod:`mjx_robust.runfolder`'s).
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
 import platform
+import secrets
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -23,7 +26,7 @@ import numpy as np
 from mjx_robust import runfolder as io
 from mjx_robust import sharding
 from mjx_robust.engine import HISTORY_KEYS, Engine, RunResult
-from mjx_robust.errors import ConfigError, RunDirError
+from mjx_robust.errors import ConfigError, RunDirError, ScenarioError
 from mjx_robust.runfolder import RunFolder
 from mjx_robust.scenarios import Artifacts, Scenario, import_plugins, load
 from mjx_robust.stress import stress_costs, stress_test
@@ -85,11 +88,70 @@ def check_seed(seed: Any, what: str = "--seed") -> int:
     return seed
 
 
-def _request(scenario_name: str, method: str | None, seed: int, overrides: Mapping[str, Any], imports: list[str]) -> dict[str, Any]:
-    request = {"scenario": scenario_name, "method": method, "seed": int(seed), "overrides": {k: str(v) for k, v in overrides.items()}}
-    if imports:
-        request["imports"] = list(imports)
-    return request
+def _request(scenario_name: str, method: str | None, seed: int, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    # no plugin list: a run folder never names code to execute (plugins come from --import or
+    # MJX_ROBUST_IMPORT, every time)
+    return {"scenario": scenario_name, "method": method, "seed": int(seed), "overrides": {k: str(v) for k, v in overrides.items()}}
+
+
+#: size limits checked before anything is allocated (README, "Run folders"); the soft ones are
+#: lifted by MJX_ROBUST_NO_SIZE_LIMITS=1, the hard ones are what the code can count
+LIMITS = {
+    "rounds": 10_000_000,
+    "n_designs": 1_000_000,
+    "n_failures": 1_000_000,
+    "n_designs * n_failures": 100_000_000,  # the failure chains are scored against every design
+    "test_samples": 10_000_000,
+    "stress_samples": 100_000_000,  # the stress test keeps about 65 bytes of host memory per sample
+    "stress_batch": 10_000_000,  # one batch of samples is on the device at once
+    "budget": 1_000_000_000,
+}
+HARD_LIMITS = {"stress_samples": 2**32 - 1, "stress_batch": 2**31 - 1, "budget": 2**31 - 1}  # uint32 sample indices, int32 counters
+_HOW_BIGGER = {
+    "rounds": "continue in a new run from this one's results instead",
+    "n_designs": "spread the chains over devices (--devices) or processes (README, several processes)",
+    "n_failures": "spread the chains over devices (--devices) or processes (README, several processes)",
+    "n_designs * n_failures": "spread the chains over devices (--devices) or processes (README, several processes)",
+    "test_samples": "estimate the failure rate afterwards with mjx-robust stress-test or estimate",
+    "stress_samples": "run several stress tests (each holds its samples' costs in memory)",
+    "stress_batch": "a smaller --batch costs no accuracy",
+    "budget": "run several estimates with different --seed",
+}
+
+
+def check_size(name: str, value: int) -> int:
+    """``value`` within :data:`LIMITS` (soft: MJX_ROBUST_NO_SIZE_LIMITS=1 lifts it) and :data:`HARD_LIMITS`, else a ConfigError."""
+    hard = HARD_LIMITS.get(name)
+    if hard is not None and value > hard:
+        raise ConfigError(f"{name}={value} is more than this version can count ({hard}); {_HOW_BIGGER[name]}")
+    soft = LIMITS[name]
+    if value > soft and os.environ.get("MJX_ROBUST_NO_SIZE_LIMITS", "") not in ("1", "true", "yes"):
+        raise ConfigError(
+            f"{name}={value} is more than the limit of {soft} (README, run folders: size limits); {_HOW_BIGGER[name]}, "
+            "or lift the limit with MJX_ROBUST_NO_SIZE_LIMITS=1 if the machine has the memory"
+        )
+    return value
+
+
+def check_run_sizes(cfg) -> None:
+    """A run's sizes within :data:`LIMITS`, before anything is allocated or written."""
+    for name in ("rounds", "n_designs", "n_failures", "test_samples", "stress_samples", "stress_batch"):
+        check_size(name, int(getattr(cfg, name)))
+    check_size("n_designs * n_failures", int(cfg.n_designs) * int(cfg.n_failures))
+
+
+def run_identity(scenario: Scenario, seed: int) -> str:
+    """What a checkpoint must belong to: canonical JSON of the scenario, seed, configuration and
+    parameters (floats exactly: NaN, Infinity and -Infinity are told apart). ``rounds`` is left out
+    when the rounds before the last one do not depend on it (no tempering, no quench), so such a
+    run can be lengthened or shortened on resume."""
+    import json
+
+    config = scenario.config.to_dict()
+    if not config.get("tempering") and not config.get("quench_rounds"):
+        config.pop("rounds", None)
+    body = {"scenario": scenario.name, "seed": int(seed), "config": config, "params": scenario.params_dict()}
+    return json.dumps(body, sort_keys=True, allow_nan=True, default=str)
 
 
 def _plain(value: Any) -> Any:
@@ -121,10 +183,17 @@ def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenar
                 )
 
 
+def _holds_rounds(folder: RunFolder) -> bool:
+    """Whether an unfinished folder holds anything computed (a checkpoint, a round, results)."""
+    return any(p.exists() or p.is_symlink() for p in (folder.checkpoint, folder.rounds, folder.populations, folder.history, folder.summary))
+
+
 def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool) -> dict[str, Any] | None:
     """Refuse a folder the request cannot use; returns the finished summary to report, if any.
 
-    Reads only: nothing is written before every check (request, folder) has passed.
+    Reads only: nothing is written before every check (request, folder) has passed. A folder
+    that holds only ``run.json`` (a start that failed before its first round) holds nothing to
+    lose: any request may start there again.
     """
     path = folder.path
     if path.exists() and not path.is_dir():
@@ -143,6 +212,8 @@ def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool
         folder.read_populations()  # the results it reports are there and readable
         io.read_npz(folder.history)
         return summary
+    if folder.request.exists() and not _holds_rounds(folder):
+        return None  # a start that failed before its first round: nothing to resume, nothing to lose
     if folder.request.exists():
         stored = io.read_json(folder.request)
         if not resume:
@@ -158,13 +229,13 @@ def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise RunDirError(f"{path} is not empty and not a run folder (it holds {shown}); choose a new or empty --out")
-    ours = sorted(n for n in names if n in io.KNOWN_FILES)
+    ours = sorted(n for n in names if n in io.KNOWN_FILES and n != io.LOCK_FILE)
     if ours:
         raise RunDirError(f"{path} holds {', '.join(ours)} but no run.json (damaged?); nothing was changed, choose another --out")
     return None
 
 
-def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[RunResult, float, int]:
+def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round, identity: str | None = None) -> tuple[RunResult, float, int]:
     """The K rounds, checkpointed after each; resumes from the folder's checkpoint if there is one.
 
     Every round appends its history row to the round log and then replaces the checkpoint
@@ -175,7 +246,7 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[Ru
     state, start_round, history, elapsed = None, 0, None, 0.0
     if folder.checkpoint.exists():
         state, start_round, history, elapsed = folder.read_checkpoint(
-            engine.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds
+            engine.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds, identity=identity
         )
     if sharding.is_writer():  # the log holds exactly the checkpoint's rounds (drops a torn or extra line)
         folder.reset_rounds([{name: history[name][i] for name in HISTORY_KEYS} for i in range(start_round)] if start_round else None)
@@ -184,12 +255,13 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[Ru
 
     def checkpoint(k: int, new_state, hist: dict[str, list[float]]) -> None:
         arrays_state = sharding.to_host(new_state)  # a collective when processes share the state: all take part
+        _check_step_sizes(arrays_state, k, cfg)  # before the checkpoint: the last one written can resume
         if sharding.is_writer():
             now = time.perf_counter()
             # a kill loses nothing either way (atomic renames); fsync, for a power loss, at most once a second
             durable = now - last_sync[0] >= CHECKPOINT_SYNC_S or k + 1 == cfg.rounds
             folder.append_round(k, {name: hist[name][-1] for name in HISTORY_KEYS}, durable=durable)
-            folder.write_checkpoint(arrays_state, k + 1, elapsed + now - t_start, durable=durable)
+            folder.write_checkpoint(arrays_state, k + 1, elapsed + now - t_start, durable=durable, identity=identity)
             if durable:
                 last_sync[0] = time.perf_counter()
         if on_round is not None:
@@ -198,6 +270,18 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round) -> tuple[Ru
     # a checkpoint of the last round rebuilds the result without running (start_round == rounds)
     result = engine.run(key, state=state, start_round=start_round, history=history, callback=checkpoint)
     return result, elapsed, start_round
+
+
+def _check_step_sizes(state, k: int, cfg) -> None:
+    """Stop a run whose step sizes left float32's positive range (step-size adaptation without a
+    bound can drive tau to 0 or inf): no checkpoint of such a state is written."""
+    for name in ("step_size_design", "step_size_failure"):
+        value = float(np.asarray(getattr(state, name, 1.0)))
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(
+                f"round {k}: {name} became {value} (float32) after step-size adaptation; the run cannot go on "
+                f"(adapt_rate={cfg.adapt_rate}): start again in a new --out with a smaller adapt_rate or adapt_step_size=false"
+            )
 
 
 def _initial_best(engine: Engine, result: RunResult) -> int:
@@ -260,18 +344,20 @@ def run_scenario(
     With ``resume=True`` an interrupted run in ``out`` continues from its last
     checkpoint; the request (scenario, method, seed, overrides) must match.
     ``on_round(k, K, history)`` is called after every round (progress display).
-    ``imports`` are modules that register user scenarios (recorded in the folder).
+    ``imports`` are modules that register user scenarios (never recorded in the folder: a folder
+    names no code to execute; later commands need ``--import`` again).
     """
-    # everything is checked (request, seed, devices, folder) before the folder is touched
+    # everything is checked (request, seed, devices, sizes, folder) before the folder is touched
     seed = check_seed(seed)
-    imports = import_plugins(list(imports))
+    import_plugins(list(imports))
     overrides = dict(overrides or {})
     if method is not None:
         overrides["method"] = method
     folder = RunFolder(out)
-    request = _request(scenario_name, method, seed, overrides, imports)
+    request = _request(scenario_name, method, seed, overrides)
     scenario = load(scenario_name, **overrides)
     cfg = scenario.config
+    check_run_sizes(cfg)
     engine = Engine(scenario.problem, cfg)  # resolves --devices
     key = jax.random.key(seed)
     finished = _check_folder(folder, scenario, seed, resume)
@@ -279,13 +365,23 @@ def run_scenario(
         return io.jsonable(finished)
 
     sharding.barrier("mjx_robust:run-folder-checked")  # every process has checked the folder before process 0 writes
-    if sharding.is_writer():
-        folder.prepare()  # creates it, checks it is writable, removes temporaries of a killed run
-        if not folder.request.exists():
-            io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
+    with folder.lock("mjx-robust run") if sharding.is_writer() else contextlib.nullcontext():
+        if sharding.is_writer():
+            finished = _check_folder(folder, scenario, seed, resume)  # again, now that no other writer can change it
+            if finished is not None:
+                return io.jsonable(finished)
+            folder.prepare()  # checks it is writable, removes temporaries of a killed run
+            if not folder.request.exists() or not _holds_rounds(folder):
+                io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
+        return _run_and_write(scenario, engine, folder, key, seed, request, record, on_round)
 
+
+def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, seed: int, request, record: bool, on_round):
+    """The rounds (from the checkpoint, if any), the "before repair" prediction, the results and
+    the recording; ``summary.json`` last. The caller holds the folder's lock."""
+    cfg = scenario.config
     t_start = time.perf_counter()
-    result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round)
+    result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round, identity=run_identity(scenario, seed))
     main_wall = earlier + time.perf_counter() - t_start
     initial_design, before_failures = _before_repair(scenario, engine, result, key)
 
@@ -321,7 +417,13 @@ def run_scenario(
             },
         )
         if record:
-            _write_recording(folder, scenario, artifacts)
+            try:
+                _write_recording(folder, scenario, artifacts)
+            except RunDirError as exc:
+                raise RunDirError(
+                    f"{exc}; the run's results are checkpointed: free the space and run the same command with --resume "
+                    "(or --resume --no-record, then mjx-robust record)"
+                ) from exc
 
     hist = result.history
     summary = {
@@ -332,7 +434,6 @@ def run_scenario(
         "config": cfg.to_dict(),
         "params": scenario.params_dict(),
         "overrides": request["overrides"],
-        **({"imports": imports} if imports else {}),
         "dims": dict(zip(("design", "failure"), problem.dims())),
         "failure_level": problem.failure_level,
         "failure": scenario.spec.failure,
@@ -365,12 +466,38 @@ def load_run(path: str | os.PathLike) -> tuple[dict[str, Any], Scenario, RunFold
     """(summary, rebuilt scenario, folder) of a finished run."""
     folder = RunFolder(path)
     summary = folder.read_summary()
-    import_plugins(list(summary.get("imports", [])))
+    # a folder names no code to execute: its scenario must be registered already (built in,
+    # an entry point, --import or MJX_ROBUST_IMPORT); summary.json's "imports" of older versions is ignored
+    from mjx_robust.scenarios import names
+
+    if summary["scenario"] not in names():
+        raise ScenarioError(
+            f"{folder.summary}: scenario {summary['scenario']!r} is not registered: pass --import MODULE (the module or .py file "
+            "that registers it; or set MJX_ROBUST_IMPORT) — a run folder never names code to run"
+        )
     scenario = load(summary["scenario"], **dict(summary["overrides"]))
     return summary, scenario, folder
 
 
-def stress_test_run(
+def _writing(path: str | os.PathLike, command: str):
+    """The folder's writer lock for ``command`` on a finished run (checked to be one first, so that
+    no lock file is made in a folder that is not a run's); a no-op on processes that do not write."""
+    folder = RunFolder(path)
+    folder.read_summary()
+    return folder.lock(f"mjx-robust {command}") if sharding.is_writer() else contextlib.nullcontext()
+
+
+def stress_test_run(path: str | os.PathLike, **kwargs: Any) -> dict[str, Any]:
+    """Stress-test the design of a finished run, holding the folder's lock (:func:`_stress_test_run`)."""
+    if kwargs.get("samples") is not None:
+        check_size("stress_samples", int(kwargs["samples"]))
+    if kwargs.get("batch") is not None:
+        check_size("stress_batch", int(kwargs["batch"]))
+    with _writing(path, "stress-test"):
+        return _stress_test_run(path, **kwargs)
+
+
+def _stress_test_run(
     path: str | os.PathLike,
     *,
     samples: int | None = None,
@@ -393,6 +520,8 @@ def stress_test_run(
     summary, scenario, folder = load_run(path)
     cfg = scenario.config
     n = cfg.stress_samples if samples is None else int(samples)
+    check_size("stress_samples", n)
+    check_size("stress_batch", int(batch or cfg.stress_batch))
     problem = scenario.problem
     pops = folder.read_populations()
     where = folder.populations
@@ -440,7 +569,13 @@ def stress_test_run(
     return io.jsonable(report)
 
 
-def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int = 1000, seed: int | None = None) -> dict[str, Any]:
+def validate_run(path: str | os.PathLike, **kwargs: Any) -> dict[str, Any]:
+    """Replay a finished run's designs on another back end, holding the folder's lock (:func:`_validate_run`)."""
+    with _writing(path, "validate"):
+        return _validate_run(path, **kwargs)
+
+
+def _validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int = 1000, seed: int | None = None) -> dict[str, Any]:
     """Replay a finished run's initial and repaired designs on another back end (``validation.json``)."""
     summary, scenario, folder = load_run(path)
     if scenario.spec.validate is None:
@@ -468,14 +603,17 @@ def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int 
 
 
 def record_run(path: str | os.PathLike) -> Path:
-    """(Re)write ``failures.rrd`` of a finished run (e.g. one run elsewhere with ``--no-record``)."""
-    summary, scenario, folder = load_run(path)
-    artifacts = folder.artifacts(scenario.problem)
-    if sharding.is_writer():
-        folder.prepare()
-        _write_recording(folder, scenario, artifacts)
-        _rewrite_modes_recording(folder, scenario)
-    return folder.recording
+    """(Re)write ``failures.rrd`` of a finished run (e.g. one run elsewhere with ``--no-record``).
+
+    A failed write (a full disk, a file-size limit) is a RunDirError and leaves the old recording."""
+    with _writing(path, "record"):
+        summary, scenario, folder = load_run(path)
+        artifacts = folder.artifacts(scenario.problem)
+        if sharding.is_writer():
+            folder.prepare()
+            _write_recording(folder, scenario, artifacts)
+            _rewrite_modes_recording(folder, scenario)
+        return folder.recording
 
 
 # --- failure probability and failure modes of a finished run (mjx-robust estimate) ----------------
@@ -526,7 +664,8 @@ def failure_modes_report(scenario: Scenario, design, samples, *, costs=None, wei
     n = int(np.shape(jax.tree.leaves(samples)[0])[0])
     if n == 0:
         raise ConfigError("modes: no failure samples to group")
-    common = {"prior": problem.failure_prior, "costs": costs, "weights": weights, "groups": groups, "seed": seed}
+    # the clustering's numpy seed must be >= 0: a negative run seed maps to seed mod 2**64 (>= 0 seeds unchanged)
+    common = {"prior": problem.failure_prior, "costs": costs, "weights": weights, "groups": groups, "seed": int(seed) % 2**64}
     generic = find_modes(samples, k_max=min(8, n), **common)
     report: dict[str, Any] = {"samples": n, "generic": generic.to_dict()}
     sig_fn, by_signature = _signature_fn(scenario), None
@@ -577,7 +716,24 @@ def _representatives(modes) -> Any:
     return jax.tree.map(lambda *leaves: np.stack([np.asarray(v) for v in leaves]), *reps)
 
 
-def estimate_run(
+def estimate_run(path: str | os.PathLike, *, method: str = "smc", budget: int = DEFAULT_ESTIMATE_BUDGET, **kwargs: Any) -> dict[str, Any]:
+    """The failure probability of a finished run's design, holding the folder's lock (:func:`_estimate_run`)."""
+    from mjx_robust.estimate import METHODS
+
+    if method not in METHODS:
+        raise ConfigError(f"unknown estimation method {method!r}; choose one of {', '.join(METHODS)}")
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget <= 0:
+        raise ConfigError(f"--budget must be a positive number of simulator calls; got {budget!r}")
+    check_size("budget", int(budget))
+    unfinished = RunFolder(path)
+    if unfinished.path.is_dir() and not unfinished.is_finished():
+        hint = " (it holds an unfinished run: finish it with mjx-robust run --resume)" if unfinished.request.exists() else ""
+        raise RunDirError(f"{unfinished.path} is not a finished run: no summary.json{hint}")
+    with _writing(path, "estimate"):
+        return _estimate_run(path, method=method, budget=budget, **kwargs)
+
+
+def _estimate_run(
     path: str | os.PathLike,
     *,
     method: str = "smc",
@@ -669,6 +825,10 @@ def estimate_run(
                 shown = by_sig if by_sig is not None else generic
                 reps = (_representatives(shown), report["predicted_modes"]["signature" if by_sig is not None else "generic"])
     report["wall_time_s"] = time.perf_counter() - t0
+    # estimate_failures.npz and estimate.json carry one id: if a write fails between them (a full
+    # disk), the files of two estimates are never taken for one (_reference_modes)
+    report["samples_id"] = secrets.token_hex(8)
+    arrays = {**arrays, "estimate_id": np.asarray(report["samples_id"])} if arrays else arrays
     if sharding.is_writer():
         if arrays:
             io.write_npz(folder.path / ESTIMATE_SAMPLES, arrays)
@@ -692,10 +852,14 @@ def _reference_modes(scenario: Scenario, folder: RunFolder, design, artifacts):
     (``mjx-robust estimate``) when there is one, else of the run's predicted failures."""
     problem = scenario.problem
     stored = folder.path / ESTIMATE_SAMPLES
+    mismatch = ""
     if stored.exists() and folder.estimate.exists():
         est = io.read_json(folder.estimate)
         arrays = io.read_npz(stored)
-        if "failure_costs" in arrays and arrays["failure_costs"].size:
+        stored_id = arrays.get("estimate_id")
+        if stored_id is None or stored_id.shape != () or str(stored_id) != est.get("samples_id"):
+            mismatch = f" ({ESTIMATE_SAMPLES} does not belong to estimate.json, e.g. a write that failed: run mjx-robust estimate again)"
+        elif "failure_costs" in arrays and arrays["failure_costs"].size:
             samples = io.unflatten_tree(arrays, "failures", problem.failure_shape(), lead=io._lead(arrays, "failures"), where=stored)
             _, generic, by_sig = failure_modes_report(
                 scenario,
@@ -711,7 +875,7 @@ def _reference_modes(scenario: Scenario, folder: RunFolder, design, artifacts):
     if costs.size == 0:
         return None, None, None
     _, generic, by_sig = failure_modes_report(scenario, design, predicted, costs=costs)
-    return "the run's predicted failures", generic, by_sig
+    return "the run's predicted failures" + mismatch, generic, by_sig
 
 
 def _mode_counts(modes, assigned: np.ndarray) -> dict[str, Any]:
