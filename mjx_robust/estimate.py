@@ -382,7 +382,7 @@ def _check_option_types(method: str, opts: dict[str, Any]) -> None:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise ConfigError(f"{method}: {name} must be an integer; got {value!r}")
             if name == "seed" and not 0 <= int(value) < 2**64:
-                raise ConfigError(f"{method}: seed (of the proposal's clustering) must be in [0, 2**64); got {value!r}")
+                raise ConfigError(f"{method}: seed must be an integer in [0, 2**64) (it seeds the proposal's clustering); got {value!r}")
             if name == "max_levels" and int(value) < 1:
                 raise ConfigError(f"{method}: max_levels must be an integer >= 1; got {value!r}")
         elif name in _FLOAT_OPTIONS:

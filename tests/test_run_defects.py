@@ -10,6 +10,8 @@ import os
 import shutil
 import signal
 import stat
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -236,18 +238,37 @@ def test_stress_test_of_a_read_only_run_folder_fails_before_computing(finished_r
 # -- defect 6: Ctrl-C during a checkpoint write; the --resume hint for commands that have none -----------------
 def test_ctrl_c_during_a_checkpoint_write_finishes_the_write_then_exits_130(tmp_path, capsys, monkeypatch):
     out = tmp_path / "k"
-    real_savez, writes = np.savez, []
+    real_savez, writes, held = np.savez, [], []
+    real_signal = signal.signal
+
+    def spy_signal(signum, handler):  # sees the handler the write installs to hold Ctrl-C
+        if signum == signal.SIGINT and callable(handler) and handler is not signal.default_int_handler:
+
+            def holding(sig, frame, _inner=handler):
+                held.append(sig)
+                return _inner(sig, frame)
+
+            return real_signal(signum, holding)
+        return real_signal(signum, handler)
 
     def savez(file, **arrays):
         writes.append(int(arrays.get("next_round", -1)))
         if writes[-1] == 2:  # Ctrl-C arrives in the middle of round 2's checkpoint
-            os.kill(os.getpid(), signal.SIGINT)
+            # sent to this (the main) thread, then waited for: the write goes on only once the
+            # handler has seen the signal, however loaded the machine (no race with the run)
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+            deadline = time.monotonic() + 60
+            while not held and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert held, "the SIGINT was not delivered within 60 s"
         return real_savez(file, **arrays)
 
+    monkeypatch.setattr(signal, "signal", spy_signal)
     monkeypatch.setattr(np, "savez", savez)
     assert main(["run", *tiny("rounds=6"), "--out", str(out)]) == 130
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "interrupted" in err and "--resume" in err and "Traceback" not in err
+    assert held == [signal.SIGINT]  # held by the write, not raised in its middle
     assert int(io.read_npz(out / "checkpoint.npz")["next_round"]) == 2  # the write under way was completed
     assert not list(out.glob("*.tmp"))
     monkeypatch.setattr(np, "savez", real_savez)
