@@ -719,8 +719,10 @@ def state_arrays(state: Any) -> dict[str, np.ndarray]:
         value = getattr(state, name)
         if name in STATE_TREES:
             arrays.update(flatten_trees({name: value}))
-        else:
+        elif jax.tree_util.treedef_is_leaf(jax.tree.structure(value)):
             arrays[name] = np.asarray(jax.device_get(value))
+        else:  # a developer's error, not a user's: say where to declare it
+            raise TypeError(f"EngineState.{name} is a PyTree: declare it in mjx_robust.runfolder.STATE_TREES")
     return arrays
 
 

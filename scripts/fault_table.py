@@ -1,11 +1,13 @@
 #!/usr/bin/env python
-"""Write the fault-injection table of run folders (issue 17) to benchmarks/faults/.
+"""Write the fault-injection tables of run folders (issues 17 and 25) to benchmarks/faults/.
 
     python scripts/fault_table.py [--out benchmarks/faults]
 
-Runs ``tests/test_runfolder_faults.py`` (about 100 in-process CLI calls on damaged copies of a tiny
-run) with ``MJX_ROBUST_FAULT_TABLE`` set, which makes the test write ``fault_table.md`` and
-``fault_table.json`` after its checks; exits with the test's status.
+Runs ``tests/test_runfolder_faults.py`` (132 in-process CLI calls on damaged copies of a tiny
+run) and ``tests/test_run_folder_hostile.py`` (the hostile rows D1-D27 of issue 25: security,
+concurrency, resources) with ``MJX_ROBUST_FAULT_TABLE`` set, which makes them write
+``fault_table.md``/``.json`` and ``hostile_table.md``/``.json`` after their checks; exits with the
+tests' status.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ def main() -> int:
     args = ap.parse_args()
     env = {**os.environ, "MJX_ROBUST_FAULT_TABLE": str(Path(args.out).resolve())}
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(ROOT / "tests" / "test_runfolder_faults.py")]
+    cmd.append(str(ROOT / "tests" / "test_run_folder_hostile.py"))
     return subprocess.call(cmd, cwd=ROOT, env=env)
 
 
