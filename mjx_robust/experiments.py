@@ -117,7 +117,8 @@ def run_matrix(
     for what, items in (("--methods", methods), ("--seeds", seeds)):
         repeated = sorted({str(i) for i in items if items.count(i) > 1})
         if repeated:  # one folder per (method, seed): a repeat would be two writers of one folder, counted twice
-            raise ConfigError(f"{what} names {', '.join(repeated)} more than once (e.g. 0 and 00 are one seed); give each once")
+            hint = " (0 and 00 are one seed)" if what == "--seeds" else ""
+            raise ConfigError(f"{what} names {', '.join(repeated)} more than once{hint}; give each once")
     if deadline_s is not None and not math.isfinite(deadline_s):
         raise ConfigError(f"--deadline-s must be a finite number of seconds; got {deadline_s}")
     if jobs < 1:
@@ -354,7 +355,7 @@ def _check_contents(rf: RunFolder, summary: Mapping[str, Any], extras: Mapping[s
         }[kind]
         if not ok:
             shown = repr(v) if len(repr(v)) < 60 else repr(v)[:57] + "..."
-            raise RunDirError(f"{where}: {key} must be {'an' if kind == 'object' else 'a'} {_KINDS[kind]}, not {shown}")
+            raise RunDirError(f"{where}: {key} must be a {_KINDS[kind]}, not {shown}")
 
     need(rf.summary, summary, "predicted_failure_costs", "object")
     need(rf.summary, summary, "device", "object", optional=True)

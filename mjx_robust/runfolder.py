@@ -329,8 +329,8 @@ def _check_npz_size(fh, path: Path, limit: int) -> None:
     total = max(total_zip, total_npy)
     if total > limit:
         raise RunDirError(
-            f"{path} would inflate to more than {limit} bytes ({total_zip} by its zip headers, {total_npy} by its arrays' headers): "
-            "refused (a compression bomb?); if the file is yours, raise the limit with MJX_ROBUST_MAX_NPZ_BYTES"
+            f"{path} would inflate to more than {limit} bytes (at least {total}, by its headers): refused before inflating "
+            "(a compression bomb?); if the file is yours, raise the limit with MJX_ROBUST_MAX_NPZ_BYTES"
         )
 
 

@@ -645,7 +645,7 @@ def test_d21_valid_files_with_the_wrong_contents_are_one_line(finished_run, tmp_
             "plot": ["plot", str(out), "--out", str(tmp_path / f"p{i}.png"), "--histograms", str(tmp_path / f"h{i}.png")],
             "record": ["record", str(out)],
         }[cmd]
-        refused("D21", f"{what}; {cmd}", argv, needle, out)
+        refused("D21", f"{what} ({needle}); {cmd}", argv, needle, out)
     # summary.json's "imports" is no longer read at all (it was iterated character by character)
     out = shutil.copytree(finished_run, tmp_path / "d21-imports")
     for value in (5, "abc"):
@@ -711,7 +711,9 @@ def test_d25_temporaries_of_the_estimate_files_are_cleaned_up(finished_run, tmp_
 
 
 def test_d26_plot_refuses_an_unknown_format_or_metric(finished_run, tmp_path):
-    refused("D26", "plot --out m4.xyz", ["plot", str(finished_run), "--out", str(tmp_path / "m4.xyz")], "unknown figure format .xyz")
+    refused(
+        "D26", "plot --out m4.xyz", ["plot", str(finished_run), "--out", str(tmp_path / "m4.xyz")], "unknown figure format .xyz", tmp_path
+    )
     refused(
         "D26",
         "plot --metric nonexistent",
