@@ -370,6 +370,14 @@ def _check_budget(budget: Any) -> int:
 _INT_OPTIONS = ("batch", "keep", "components", "seed", "particles", "moves", "max_levels")
 _FLOAT_OPTIONS = ("defensive", "scale", "ess_fraction", "p0", "step_size")
 _STR_OPTIONS = ("kernel", "smoothing")
+_INT_NAMES = {  # the wording of the range checks below, for a value that is not an integer at all
+    "moves": "moves (MCMC steps per level) must be a positive integer",
+    "batch": "batch must be a positive integer",
+    "keep": "keep must be a positive integer",
+    "components": "components must be a positive integer",
+    "particles": "particles must be an integer >= 2",
+    "max_levels": "max_levels must be an integer >= 1",
+}
 
 
 def _check_option_types(method: str, opts: dict[str, Any]) -> None:
@@ -380,7 +388,7 @@ def _check_option_types(method: str, opts: dict[str, Any]) -> None:
             continue
         if name in _INT_OPTIONS:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise ConfigError(f"{method}: {name} must be an integer; got {value!r}")
+                raise ConfigError(f"{method}: {_INT_NAMES.get(name, name + ' must be an integer')}; got {value!r}")
             if name == "seed" and not 0 <= int(value) < 2**64:
                 raise ConfigError(f"{method}: seed must be an integer in [0, 2**64) (it seeds the proposal's clustering); got {value!r}")
             if name == "max_levels" and int(value) < 1:

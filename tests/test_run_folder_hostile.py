@@ -514,9 +514,20 @@ def test_d13_non_finite_parameters_are_refused(tmp_path, value):
 
 
 def test_d13_the_checkpoint_identity_tells_nan_inf_and_minus_inf_apart():
-    texts = {json.dumps({"a": v}, allow_nan=True) for v in (float("nan"), float("inf"), float("-inf"))}
-    assert len(texts) == 3  # what run_identity writes; run.json's jsonable() maps all three to null
-    assert io.jsonable({"a": float("nan")}) == io.jsonable({"a": float("inf")})
+    from mjx_robust.config import RunConfig
+
+    class Stand:  # what run_identity reads of a scenario
+        name, config = "toy-gaussian", RunConfig()
+
+        def __init__(self, value):
+            self.value = value
+
+        def params_dict(self):
+            return {"design_mean": self.value}
+
+    values = (float("nan"), float("inf"), float("-inf"))
+    assert len({runner.run_identity(Stand(v), 0) for v in values}) == 3
+    assert len({json.dumps(io.jsonable({"a": v})) for v in values}) == 1  # run.json's null for all three: why the identity is needed
 
 
 def test_d14_huge_sizes_are_refused_before_allocating_and_a_failed_start_does_not_poison(interrupted_run, tmp_path):
