@@ -487,14 +487,23 @@ def _writing(path: str | os.PathLike, command: str):
     return folder.lock(f"mjx-robust {command}") if sharding.is_writer() else contextlib.nullcontext()
 
 
-def stress_test_run(path: str | os.PathLike, **kwargs: Any) -> dict[str, Any]:
+def stress_test_run(
+    path: str | os.PathLike,
+    *,
+    samples: int | None = None,
+    batch: int | None = None,
+    seed: int | None = None,
+    devices: str | int = "all",
+    before: bool = True,
+    modes: bool = True,
+) -> dict[str, Any]:
     """Stress-test the design of a finished run, holding the folder's lock (:func:`_stress_test_run`)."""
-    if kwargs.get("samples") is not None:
-        check_size("stress_samples", int(kwargs["samples"]))
-    if kwargs.get("batch") is not None:
-        check_size("stress_batch", int(kwargs["batch"]))
+    if samples is not None and int(samples) >= 1:
+        check_size("stress_samples", int(samples))
+    if batch is not None and int(batch) >= 1:
+        check_size("stress_batch", int(batch))
     with _writing(path, "stress-test"):
-        return _stress_test_run(path, **kwargs)
+        return _stress_test_run(path, samples=samples, batch=batch, seed=seed, devices=devices, before=before, modes=modes)
 
 
 def _stress_test_run(
@@ -569,10 +578,10 @@ def _stress_test_run(
     return io.jsonable(report)
 
 
-def validate_run(path: str | os.PathLike, **kwargs: Any) -> dict[str, Any]:
+def validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int = 1000, seed: int | None = None) -> dict[str, Any]:
     """Replay a finished run's designs on another back end, holding the folder's lock (:func:`_validate_run`)."""
     with _writing(path, "validate"):
-        return _validate_run(path, **kwargs)
+        return _validate_run(path, backend=backend, samples=samples, seed=seed)
 
 
 def _validate_run(path: str | os.PathLike, *, backend: str = "cpu", samples: int = 1000, seed: int | None = None) -> dict[str, Any]:
@@ -716,7 +725,17 @@ def _representatives(modes) -> Any:
     return jax.tree.map(lambda *leaves: np.stack([np.asarray(v) for v in leaves]), *reps)
 
 
-def estimate_run(path: str | os.PathLike, *, method: str = "smc", budget: int = DEFAULT_ESTIMATE_BUDGET, **kwargs: Any) -> dict[str, Any]:
+def estimate_run(
+    path: str | os.PathLike,
+    *,
+    method: str = "smc",
+    budget: int = DEFAULT_ESTIMATE_BUDGET,
+    seed: int | None = None,
+    devices: str | int = "all",
+    options: Mapping[str, Any] | None = None,
+    modes: bool = True,
+    record: bool = True,
+) -> dict[str, Any]:
     """The failure probability of a finished run's design, holding the folder's lock (:func:`_estimate_run`)."""
     from mjx_robust.estimate import METHODS
 
@@ -730,7 +749,7 @@ def estimate_run(path: str | os.PathLike, *, method: str = "smc", budget: int = 
         hint = " (it holds an unfinished run: finish it with mjx-robust run --resume)" if unfinished.request.exists() else ""
         raise RunDirError(f"{unfinished.path} is not a finished run: no summary.json{hint}")
     with _writing(path, "estimate"):
-        return _estimate_run(path, method=method, budget=budget, **kwargs)
+        return _estimate_run(path, method=method, budget=budget, seed=seed, devices=devices, options=options, modes=modes, record=record)
 
 
 def _estimate_run(

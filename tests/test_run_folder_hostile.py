@@ -429,6 +429,24 @@ def test_d9_sigterm_to_a_matrix_stops_its_runs(tmp_path):
     ROWS.append({"row": "D9", "case": "SIGTERM to matrix --jobs 2", "outcome": f"exit {matrix.returncode}; both runs stopped, resumable"})
 
 
+def test_d6_d9_every_writer_takes_the_lock(finished_run, interrupted_run, tmp_path):
+    """run, --resume, stress-test, record, estimate and validate each refuse while another holds the lock (as a
+    re-run matrix's runs do while the first matrix's still go), and change nothing."""
+    done, part = shutil.copytree(finished_run, tmp_path / "done"), shutil.copytree(interrupted_run, tmp_path / "part")
+    commands = {
+        "run --resume": (part, ["run", *TINY_RUN, "--out", str(part), "--resume"]),
+        "stress-test": (done, ["stress-test", str(done), "--samples", "16"]),
+        "record": (done, ["record", str(done)]),
+        "estimate": (done, ["estimate", str(done), "--method", "mc", "--budget", "100"]),
+        "validate": (done, ["validate", str(done)]),
+    }
+    for name, (folder, argv) in commands.items():
+        before = snapshot(folder)
+        with io.RunFolder(folder).lock("another writer"):
+            refused("D6-D9", f"{name} while another process writes the folder", argv, "(pid ", folder)
+        assert snapshot(folder) == before
+
+
 def _unlocked(folder: Path) -> bool:
     with contextlib.suppress(io.RunDirError), io.RunFolder(folder).lock("check"):
         return True
