@@ -53,11 +53,11 @@ class RunConfig:
     repair_objective: str = (
         "robust"  # robust: standardised J + failure hinge over predicted failures and prior samples | paper: mean J over predicted failures
     )
-    repair_prior_samples: int = 16  # robust: fresh prior samples per round added to the repair set (0: the predicted failures only)
+    repair_prior_samples: int = 64  # robust: fresh prior samples per round added to the repair set (0: the predicted failures only)
     repair_sharpness: float = 10.0  # robust: inverse temperature of the design posterior, in nats per standard deviation of J
-    failure_weight: float = 1.0  # robust: weight of the failure hinge (margin in standard deviations) against J; 0 = J alone
+    failure_weight: float = 3.0  # robust: weight of the failure hinge (margin in standard deviations) against J; 0 = J alone
     select: str = "validation"  # validation: return the best design so far on held-out prior samples (never worse than the initial one) | posterior: the final chain with the best tempered posterior (paper)
-    validation_samples: int = 256  # fixed held-out prior samples for select=validation (never seen by the chains)
+    validation_samples: int = 1024  # fixed held-out prior samples for select=validation (never seen by the chains)
     adapt_step_size: str = "design"  # which populations adapt tau toward target_accept within each round: design | both | failure | none (true = both, false = none)
     target_accept_mala: float = 0.57  # target acceptance rate for MALA when adapting
     target_accept_rmh: float = 0.234  # target acceptance rate for RMH when adapting

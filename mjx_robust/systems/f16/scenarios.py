@@ -122,6 +122,10 @@ SCENARIOS = [
             "step_size_failure": 1e-4,
             "quench_rounds": 0,
             "tempering": 10.0,
+            # a 1,500-step flight per pair: a smaller repair set and validation set than the core's
+            # defaults keep a round within ~2x the paper's cost
+            "repair_prior_samples": 16,
+            "validation_samples": 256,
         },
         record=_record,
         smoke={

@@ -160,6 +160,7 @@ SCENARIOS = [
             "test_samples": 100,
             # the validation set and the prior samples of the repair set are MJX episodes too
             "validation_samples": 128,
+            "repair_prior_samples": 16,
             "stress_samples": 10_000,
             "stress_batch": 1_000,
         },
