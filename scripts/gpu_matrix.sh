@@ -63,6 +63,7 @@ pids=()
 for s in $SCENARIOS $CPU_SCENARIOS; do
   n=$STRESS
   case $s in grid-*) [ "${SMOKE:-0}" = 1 ] || [ -n "${STRESS_SET:-}" ] || n=1000000 ;; esac  # the reference's stress size for power
+  case $s in push-franka) [ "${SMOKE:-0}" = 1 ] || n=${PUSH_STRESS:-2000} ;; esac  # push's efficacy is its CPU MuJoCo validation
   where=gpu
   case " $CPU_SCENARIOS " in *" $s "*) where=cpu ;; esac
   # leave the last 15 % of the call for stress tests, validation and packing
