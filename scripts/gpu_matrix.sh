@@ -66,14 +66,17 @@ for s in $SCENARIOS $CPU_SCENARIOS; do
   case $s in push-franka) [ "${SMOKE:-0}" = 1 ] || n=${PUSH_STRESS:-2000} ;; esac  # push's efficacy is its CPU MuJoCo validation
   where=gpu
   case " $CPU_SCENARIOS " in *" $s "*) where=cpu ;; esac
+  # per-scenario overrides: METHODS_push_franka=mala SEEDS_push_franka=0 (the scenario's name, - as _)
+  v=${s//-/_}; m_var=METHODS_$v; s_var=SEEDS_$v
+  methods=${!m_var:-$METHODS}; seeds=${!s_var:-$SEEDS}
   # leave the last 15 % of the call for stress tests, validation and packing
   if [ $where = cpu ]; then
-    njobs=$(( $(echo "$METHODS" | tr ',' '\n' | wc -l) * $(echo "$SEEDS" | tr ',' '\n' | wc -l) ))
-    JAX_PLATFORMS=cpu $PY -m mjx_robust.cli matrix "$s" --methods "$METHODS" --seeds "$SEEDS" --runs "$RUNS" \
+    njobs=$(( $(echo "$methods" | tr ',' '\n' | wc -l) * $(echo "$seeds" | tr ',' '\n' | wc -l) ))
+    JAX_PLATFORMS=cpu $PY -m mjx_robust.cli matrix "$s" --methods "$methods" --seeds "$seeds" --runs "$RUNS" \
       --jobs "$njobs" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
       > "$WORK/matrix_$s.log" 2>&1 &
   else
-    $PY -m mjx_robust.cli matrix "$s" --methods "$METHODS" --seeds "$SEEDS" --runs "$RUNS" \
+    $PY -m mjx_robust.cli matrix "$s" --methods "$methods" --seeds "$seeds" --runs "$RUNS" \
       --jobs "$JOBS" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
       > "$WORK/matrix_$s.log" 2>&1 &
   fi
