@@ -123,11 +123,20 @@ def _g(record, key: str, fmt: str = ".4g") -> str:
 
 
 def _cmd_stress(args) -> int:
+    import jax
+
+    from mjx_robust.errors import MjxRobustError
     from mjx_robust.runner import stress_test_run
 
-    report = stress_test_run(
-        args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices, before=not args.no_before, modes=not args.no_modes
-    )
+    try:
+        report = stress_test_run(
+            args.run_dir, samples=args.samples, batch=args.batch, devices=args.devices, before=not args.no_before, modes=not args.no_modes
+        )
+    except jax.errors.JaxRuntimeError as exc:  # e.g. a batch too large for the device's solver or memory
+        first = next((line.strip() for line in str(exc).splitlines() if line.strip()), type(exc).__name__)
+        raise MjxRobustError(
+            f"the stress test failed on the device: {first[:300]} (a smaller --batch may fit; nothing was written)"
+        ) from exc
     # quantiles are None where non-finite costs (e.g. power flows without a solution) reach them
     obs = report["observed"]
     line = f"stress test ({report['samples']} samples): observed q50 {_g(obs, 'q50')} q99 {_g(obs, 'q99')} max {_g(obs, 'max')}"
@@ -142,7 +151,9 @@ def _cmd_stress(args) -> int:
             line += f" (before repair {_g(report['before_repair'], 'failure_rate')})"
     fm = report.get("failure_modes", {})
     if fm.get("available") and fm.get("failures"):
-        line += f"; failures by mode {fm['generic']['counts']} (+{fm['generic']['unmatched']} unlike any mode)"
+        line += f"; {fm['summary']}"
+    elif fm.get("why"):
+        line += f"; no failure modes: {fm['why']}"
     print(line)
     return 0
 

@@ -39,13 +39,18 @@ from jax.flatten_util import ravel_pytree
 
 from mjx_robust.errors import ConfigError, ProblemError
 
-__all__ = ["Clustering", "Mode", "Modes", "cluster", "find_modes", "share_standard_errors"]
+__all__ = ["Clustering", "Mode", "Modes", "cluster", "find_modes", "map_in_batches", "share_standard_errors", "signature_key", "EVAL_BATCH"]
 
 PyTree = Any
 
 #: An assigned failure whose squared standardised distance to its mode exceeds the
 #: chi-square quantile at this level (d degrees of freedom) belongs to no mode (-1).
 UNMATCHED_LEVEL = 1e-4
+
+#: Samples per compiled call when failure samples are simulated (signatures, costs): a
+#: bounded batch whatever their number (a vmapped eigen-decomposition of 1e5 samples at once
+#: is beyond cuSolver's batched solver, for one).
+EVAL_BATCH = 10_000
 
 
 # --- a diagonal Gaussian mixture, by EM --------------------------------------------------------------
@@ -347,7 +352,7 @@ def _feature_map(prior) -> Callable[[PyTree], np.ndarray]:
     if not _has_map(prior):
         return _features
     to_z = jax.jit(jax.vmap(lambda y: ravel_pytree(prior.to_standard(y))[0]))
-    return lambda samples: np.asarray(to_z(samples), dtype=np.float64)
+    return lambda samples: np.asarray(map_in_batches(to_z, samples, EVAL_BATCH), dtype=np.float64)
 
 
 def _features(samples: PyTree) -> np.ndarray:
@@ -382,6 +387,7 @@ def find_modes(
     signature: Callable[[PyTree, PyTree, PyTree], Any] | None = None,
     problem=None,
     design: PyTree | None = None,
+    batch: int = EVAL_BATCH,
 ) -> Modes:
     """Group failure samples ``y`` (a PyTree, leading axis = samples) into modes.
 
@@ -398,6 +404,8 @@ def find_modes(
       signature: ``(x, y, outputs) -> label`` (a scalar or small integer array, jittable):
         each distinct label is a mode; needs ``problem`` and ``design`` (it simulates each
         sample once, ``outputs`` being ``None`` unless ``problem.has_aux``).
+      batch: samples per compiled simulation call (here and in :meth:`Modes.assign`):
+        the samples are simulated in fixed-size batches (:func:`map_in_batches`).
     """
     to_features = _feature_map(prior)
     x = np.asarray(features, dtype=np.float64) if features is not None else to_features(samples)
@@ -412,15 +420,18 @@ def find_modes(
         raise ConfigError("modes: a problem needs its design to simulate the samples")
     simulate = None
     if problem is not None:
-        simulate = _simulator(problem, design, signature)
+        simulate = _simulator(problem, design, signature, batch)
     if signature is not None:
         if simulate is None:
             raise ConfigError("modes: signature needs problem and design (each sample is simulated once for its outputs)")
         sim_costs, sig = simulate(samples)
         if costs is None:
             costs = sim_costs
-        keys = [tuple(np.atleast_1d(s).tolist()) if np.ndim(s) else s.item() for s in sig]
-        distinct = sorted(set(keys), key=lambda k: (-sum(w[i] for i, kk in enumerate(keys) if kk == k), str(k)))
+        keys = [signature_key(s) for s in sig]
+        mass: dict[Any, float] = {}
+        for i, k in enumerate(keys):  # one pass (many samples may carry many distinct labels)
+            mass[k] = mass.get(k, 0.0) + w[i]
+        distinct = sorted(mass, key=lambda k: (-mass[k], str(k)))
         index = {k: j for j, k in enumerate(distinct)}
         labels = np.array([index[k] for k in keys])
         mode_labels = distinct
@@ -432,7 +443,7 @@ def find_modes(
         def assigner(new, new_features=None):
             del new_features
             _, new_sig = simulate(new)
-            new_keys = [tuple(np.atleast_1d(s).tolist()) if np.ndim(s) else s.item() for s in new_sig]
+            new_keys = [signature_key(s) for s in new_sig]
             return np.array([index.get(k, -1) for k in new_keys])
 
         method = "signature"
@@ -489,8 +500,46 @@ def find_modes(
     return Modes(tuple(modes), method, labels, bic, assigner)
 
 
-def _simulator(problem, design, signature):
-    """A jitted ``samples -> (costs, signatures)`` (signatures None without ``signature``)."""
+def map_in_batches(fn: Callable[[PyTree], PyTree], samples: PyTree, batch: int) -> PyTree:
+    """``fn`` (batched: leading axis in, leading axis out) on ``samples`` in batches of at most ``batch``, as numpy.
+
+    Every call gets exactly ``min(batch, n)`` samples (the last batch is padded with copies
+    of its first sample, whose results are dropped), so a jitted ``fn`` compiles once and no
+    call is larger than ``batch`` whatever ``n``.
+    """
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ConfigError(f"modes: batch must be a positive integer; got {batch!r}")
+    leaves = jax.tree.leaves(samples)
+    if not leaves:
+        raise ProblemError("modes: no samples")
+    n = int(np.shape(leaves[0])[0])
+    size = max(1, min(int(batch), n))
+    host = jax.tree.map(np.asarray, samples)
+    outs = []
+    for start in range(0, n, size):
+        stop = min(start + size, n)
+
+        def take(leaf, start=start, stop=stop):
+            part = leaf[start:stop]
+            if stop - start < size:
+                part = np.concatenate([part, np.repeat(part[:1], size - (stop - start), axis=0)])
+            return part
+
+        out = fn(jax.tree.map(take, host))
+        outs.append(jax.tree.map(lambda leaf, k=stop - start: np.asarray(leaf)[:k], out))
+    if not outs:
+        return jax.tree.map(lambda leaf: np.asarray(leaf)[:0], fn(jax.tree.map(lambda leaf: leaf[:0], host)))
+    return jax.tree.map(lambda *parts: np.concatenate(parts), *outs)
+
+
+def signature_key(label: Any) -> Any:
+    """A hashable key of one sample's signature value (a tuple for an array, else a Python scalar):
+    the ``label`` of its mode in signature :class:`Modes`."""
+    return tuple(np.atleast_1d(label).tolist()) if np.ndim(label) else np.asarray(label).item()
+
+
+def _simulator(problem, design, signature, batch: int = EVAL_BATCH):
+    """A jitted ``samples -> (costs, signatures)`` (signatures None without ``signature``), in batches of ``batch``."""
 
     def one(y):
         out = problem.cost(design, y)
@@ -501,7 +550,7 @@ def _simulator(problem, design, signature):
     fn = jax.jit(jax.vmap(one))
 
     def simulate(samples):
-        cost, sig = fn(samples)
+        cost, sig = map_in_batches(fn, samples, batch)
         return np.asarray(cost, dtype=np.float64), np.asarray(sig)
 
     return simulate

@@ -727,6 +727,10 @@ def _mode_counts(modes, assigned: np.ndarray) -> dict[str, Any]:
     }
 
 
+MODE_FIT_SAMPLES = 4000  # observed failures the mixture of their own modes is fitted on (a random subset; all are assigned)
+SIGNATURE_KINDS_SHOWN = 20  # observed signatures listed with their counts in stress_test.json (the rest are summed)
+
+
 def observed_failure_modes(
     scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec=None, failed: np.ndarray | None = None
 ) -> dict[str, Any]:
@@ -734,36 +738,193 @@ def observed_failure_modes(
 
     The stress test's samples are ``failure_prior.sample(fold_in(key, i))``
     (:mod:`mjx_robust.stress`); the failing ones are drawn again from their indices and
-    checked to fail, then assigned to the reference modes (:func:`_reference_modes`):
-    by the generic mixture (``-1``, unmatched: unlike every mode) and, where the scenario
-    has one, by signature (``-1``: a signature no predicted mode has). ``failed``: the stress test's
-    failure mask of those samples when the caller has it (else they are evaluated here).
+    checked to fail. Then:
+
+    * ``own``: the modes of the observed failures themselves (the generic mixture of
+      :func:`mjx_robust.modes.find_modes`, fitted on at most :data:`MODE_FIT_SAMPLES` of them,
+      every failure assigned), and which of them hold the reference modes' representatives;
+    * ``observed_signature``: where the scenario has a signature, every observed failure's
+      signature, the most frequent first;
+    * ``generic`` / ``signature``: the failures assigned to the reference modes
+      (:func:`_reference_modes`, the run's prediction): by the generic mixture (``-1``,
+      unmatched: unlike every mode) and by signature (``-1``: a signature no predicted mode has);
+    * ``summary``: one line in words (what ``mjx-robust stress-test`` prints).
+
+    Every simulation runs in batches of at most ``batch`` samples (the stress test's), so the
+    pass is bounded whatever the number of failures; an accelerator that fails it anyway
+    (a runtime error, e.g. of its linear-algebra library) is replaced by the host CPU
+    (``computed_on``), and where that fails too the result says why (``available: False``).
+    ``failed``: the stress test's failure mask of those samples when the caller has it (else
+    they are evaluated here).
     """
+    args = (scenario, folder, design, key, n, batch, spec, failed)
+    try:
+        return _observed_failure_modes(*args)
+    except jax.errors.JaxRuntimeError as exc:
+        platform_name = jax.devices()[0].platform
+        first = _first_line(exc)
+        if platform_name == "cpu":
+            return {"available": False, "why": f"the failure-mode pass failed on the CPU: {first}"}
+        try:
+            cpu = jax.devices("cpu")[0]
+        except RuntimeError:
+            return {
+                "available": False,
+                "why": f"the failure-mode pass failed on the {platform_name} and no CPU device is available: {first}",
+            }
+        with jax.default_device(cpu):
+            try:
+                out = _observed_failure_modes(scenario, folder, design, key, n, batch, None, failed)
+            except jax.errors.JaxRuntimeError as again:
+                return {
+                    "available": False,
+                    "why": f"the failure-mode pass failed on the {platform_name} ({first}) and on the CPU ({_first_line(again)})",
+                }
+        out["computed_on"] = f"cpu (on the {platform_name}: {first})"
+        return out
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return (lines[0] if lines else type(exc).__name__)[:300]
+
+
+def _observed_failure_modes(scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec, failed) -> dict[str, Any]:
+    from mjx_robust.modes import find_modes, map_in_batches, signature_key
+
     problem = scenario.problem
+    batch = max(1, int(batch))
     artifacts = folder.artifacts(problem)
     source, generic, by_sig = _reference_modes(scenario, folder, design, artifacts)
-    if generic is None:
-        return {"available": False, "why": "no predicted failure fails for this design and there is no estimate with failure samples"}
     if failed is None:
         _, failed = stress_costs(problem, design, key, n, batch, spec)
     idx = np.flatnonzero(failed)
     out: dict[str, Any] = {"available": True, "source": source, "failures": int(idx.size)}
+    if generic is None:
+        out["source_why"] = "no predicted failure fails for this design and there is no estimate with failure samples"
     if idx.size == 0:
+        out["summary"] = "no failures to sort into modes"
         return out
-    draw = jax.jit(jax.vmap(lambda i: problem.failure_prior.sample(jax.random.fold_in(key, i))))
-    ys = draw(jnp.asarray(idx, dtype=jnp.uint32))
-    _, again = jax.jit(jax.vmap(lambda y: problem.evaluate(design, y)))(ys)
-    if not bool(np.all(np.asarray(again))):
+
+    sig_fn = _signature_fn(scenario)
+
+    def draw_one(i):  # one simulation per failure: its sample, cost, failure flag and signature
+        y = problem.failure_prior.sample(jax.random.fold_in(key, i))
+        res = problem.cost(design, y)
+        cost, outputs = (res[0], res[1]) if problem.has_aux else (res, None)
+        label = sig_fn(design, y, outputs) if sig_fn is not None else jnp.int32(0)
+        return y, jnp.asarray(cost, jnp.float32), problem.failed(cost, outputs), label
+
+    ys, costs, again, labels = map_in_batches(jax.jit(jax.vmap(draw_one)), jnp.asarray(idx, dtype=jnp.uint32), batch)
+    if not bool(np.all(again)):
         return {"available": False, "why": "the stress test's samples could not be drawn again from their indices"}
-    gen = generic.assign(ys)
-    out["generic"] = _mode_counts(generic, gen)
+    costs = np.asarray(costs, dtype=np.float64)
+    keys = [signature_key(s) for s in labels] if sig_fn is not None else None
+
+    def assign(modes, samples):  # in batches of the stress test's size
+        return np.asarray(map_in_batches(modes.assign, samples, batch), dtype=int)
+
     shown = idx[:ASSIGNMENTS_SHOWN]
-    out["assignments"] = {"index": shown.tolist(), "generic": gen[: shown.size].tolist()}
-    if by_sig is not None:
-        sig = by_sig.assign(ys)
+    out["assignments"] = {"index": shown.tolist()}
+    if generic is not None:
+        gen = assign(generic, ys)
+        out["generic"] = _mode_counts(generic, gen)
+        out["generic"]["reference_samples"] = int(generic.labels.size)
+        out["assignments"]["generic"] = gen[: shown.size].tolist()
+    if by_sig is not None and keys is not None:  # as by_sig.assign(ys) would, from the signatures computed above
+        index = {m.label: j for j, m in enumerate(by_sig.modes)}
+        sig = np.array([index.get(k, -1) for k in keys], dtype=int)
         out["signature"] = _mode_counts(by_sig, sig)
         out["assignments"]["signature"] = sig[: shown.size].tolist()
+
+    # the observed failures' own modes: a mixture fitted to (a subset of) them
+    rng = np.random.default_rng(0)
+    fit = np.sort(rng.choice(idx.size, MODE_FIT_SAMPLES, replace=False)) if idx.size > MODE_FIT_SAMPLES else np.arange(idx.size)
+    fit_ys = jax.tree.map(lambda leaf: np.asarray(leaf)[fit], ys)
+    own = find_modes(fit_ys, prior=problem.failure_prior, costs=costs[fit], k_max=min(8, fit.size), batch=batch)
+    own_labels = assign(own, ys)
+    out["own"] = {
+        **_mode_counts(own, own_labels),
+        "fitted_on": int(fit.size),
+        "costs_of_representatives": [m.cost for m in own.modes],
+    }
+    if generic is not None:
+        held = assign(own, _representatives(generic))
+        out["own"]["reference_modes_in"] = held.tolist()  # the own mode of each reference mode's representative
+        hit = sorted({int(j) for j in held if j >= 0})
+        out["own"]["share_in_reference_modes"] = float(np.isin(own_labels, hit).mean()) if hit else 0.0
+    if keys is not None:
+        tally: dict[Any, int] = {}
+        for k in keys:
+            tally[k] = tally.get(k, 0) + 1
+        kinds = sorted(tally, key=lambda k: (-tally[k], str(k)))
+        predicted = {m.label for m in by_sig.modes} if by_sig is not None else set()
+        top = kinds[:SIGNATURE_KINDS_SHOWN]
+        out["observed_signature"] = {
+            "meaning": _signature_meaning(scenario),
+            "kinds": len(kinds),
+            "labels": [io.jsonable(_as_label(k)) for k in top],
+            "counts": [tally[k] for k in top],
+            "predicted": [k in predicted for k in top],
+            "other": int(idx.size - sum(tally[k] for k in top)),
+        }
+    out["summary"] = _modes_summary(out)
     return out
+
+
+def _as_label(label: Any) -> Any:
+    return list(label) if isinstance(label, tuple) else label
+
+
+def _signature_meaning(scenario: Scenario) -> str:
+    """The signature's meaning in a few words: its docstring up to the first colon or full stop."""
+    doc = " ".join((getattr(scenario.spec.signature, "__doc__", None) or "").split())
+    for stop in (":", ". "):
+        doc = doc.split(stop)[0]
+    return doc.strip().rstrip(".") or "signature"
+
+
+def _counts_text(counts: list[int], kinds: int, total: int, shown: int = 6) -> str:
+    """``[a, b, c, +r in k more]``: the largest counts of ``kinds`` kinds of ``total`` samples."""
+    head = counts[:shown]
+    more = f", +{total - sum(head)} in {kinds - len(head)} more" if kinds > len(head) else ""
+    return "[" + ", ".join(str(c) for c in head) + more + "]"
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def _modes_summary(fm: Mapping[str, Any]) -> str:
+    """The failure-mode part of the stress test's line, in words."""
+    total = fm["failures"]
+    own = fm["own"]
+    parts = [f"failures by mode {own['counts']}" + (f" (+{own['unmatched']} unlike any)" if own["unmatched"] else "")]
+    parts[0] += f" (modes of the {total} observed failures themselves)"
+    sig = fm.get("observed_signature")
+    if sig is not None:
+        meaning = sig["meaning"][:1].lower() + sig["meaning"][1:]
+        kinds = f"{sig['kinds']} kind{'s' if sig['kinds'] != 1 else ''}"
+        parts.append(f"by {meaning}: {kinds} {_counts_text(sig['counts'], sig['kinds'], total)}")
+    if fm.get("source") is None:
+        parts.append(f"no predicted modes to compare with ({fm.get('source_why', 'none')})")
+        return "; ".join(parts)
+    pred = []
+    if "signature" in fm:
+        matched = total - fm["signature"]["unmatched"]
+        pred.append(f"{_pct(matched / total)} have a signature the prediction has")
+    gen = fm["generic"]
+    inside = (total - gen["unmatched"]) / total
+    pred.append(f"{_pct(inside)} lie within a mode of the prediction")
+    text = f"{fm['source']} ({gen['reference_samples']} samples): " + ", ".join(pred)
+    held = own.get("share_in_reference_modes")
+    if inside < 0.5 and held is not None:
+        if held >= 0.5:
+            text += f"; its modes lie where {_pct(held)} of the failures are but are too narrow to hold them"
+        else:
+            text += f"; its modes lie where only {_pct(held)} of the failures are: it missed where this design fails most"
+    parts.append(text)
+    return "; ".join(parts)
 
 
 def _rewrite_modes_recording(folder: RunFolder, scenario: Scenario) -> Path | None:
