@@ -114,14 +114,11 @@ def bench_cpu(setup, problem, episodes, key):
     from mjx_robust.systems.push.scene import ObjectParams
 
     ep = setup.episode
-    p = setup.params
     kx, ky = jax.random.split(key)
     x = problem.design_prior.sample(kx)
     ys = np.asarray(jax.vmap(problem.failure_prior.sample)(jax.random.split(ky, episodes)), np.float64)
     plans = [np.asarray(setup.plan(x, jnp.asarray(y, jnp.float32)), np.float64) for y in ys]
-    accurate = CpuSettings(
-        timestep=float(p["cpu_timestep"]), iterations=int(p["cpu_iterations"]), ls_iterations=int(p["cpu_ls_iterations"])
-    )
+    accurate = setup.params.cpu  # validation's accurate settings (a CpuSettings)
     rows = []
     for label, settings in (("mjx_settings", CpuSettings.like_mjx()), ("accurate_settings", accurate)):
         t0 = time.perf_counter()
