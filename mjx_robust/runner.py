@@ -916,7 +916,8 @@ def _modes_summary(fm: Mapping[str, Any]) -> str:
     gen = fm["generic"]
     inside = (total - gen["unmatched"]) / total
     pred.append(f"{_pct(inside)} lie within a mode of the prediction")
-    text = f"{fm['source']} ({gen['reference_samples']} samples): " + ", ".join(pred)
+    count = gen["reference_samples"]
+    text = f"{fm['source']} ({count} sample{'s' if count != 1 else ''}): " + ", ".join(pred)
     held = own.get("share_in_reference_modes")
     if inside < 0.5 and held is not None:
         if held >= 0.5:

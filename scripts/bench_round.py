@@ -94,9 +94,15 @@ def main(argv=None):
         flush=True,
     )
     print(f"{'n_x':>6} {'n_y':>6} {'compile s':>10} {'round s':>10} {'chain-steps/s':>14} {'evals/s':>12}", flush=True)
+    out = (
+        Path(args.json) if args.json else ROOT / "benchmarks" / "round" / f"bench_round_{dev['platform']}_{args.scenario}_{args.mode}.json"
+    )
     for n in [int(s) for s in args.sizes.split(",")]:
         row = time_size(args.scenario, n, args.mode, args.substeps, args.repeats, overrides)
         rows.append(row)
+        # rewritten after every size, so a run stopped by a timeout keeps what it measured
+        doc = {"device": dev, "versions": versions(), "scenario": args.scenario, "mode": args.mode, "overrides": overrides, "rows": rows}
+        io.write_json(out, doc)
         print(
             f"{row['n_designs']:>6} {row['n_failures']:>6} {row['compile_s']:>10.2f} {row['round_s']:>10.4f} "
             f"{row['chain_steps_per_s']:>14.4g} {row['cost_evals_per_s']:>12.4g}",
@@ -105,12 +111,6 @@ def main(argv=None):
         if row["round_s"] > args.max_seconds:
             print(f"stopping: a round took {row['round_s']:.1f} s > {args.max_seconds} s", flush=True)
             break
-    out = (
-        Path(args.json) if args.json else ROOT / "benchmarks" / "round" / f"bench_round_{dev['platform']}_{args.scenario}_{args.mode}.json"
-    )
-    io.write_json(
-        out, {"device": dev, "versions": versions(), "scenario": args.scenario, "mode": args.mode, "overrides": overrides, "rows": rows}
-    )
     print(f"wrote {out}")
     return 0
 

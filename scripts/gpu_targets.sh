@@ -1,0 +1,188 @@
+#!/usr/bin/env bash
+# Every target of issue 23 ("One GPU, the paper's runs in minutes") in one bounded call:
+# at most DEADLINE_S seconds (default 500) from its start to its last measurement, then the
+# summary and one tar of the logs (a few seconds). Supersedes gpu_push.sh (issue 14's targets).
+#
+#   OUT=/some/folder bash scripts/gpu_targets.sh                        # the GPU machine, repository root
+#   SMOKE=1 NO_WHEELS=1 OUT=/tmp/gpu_smoke bash scripts/gpu_targets.sh  # a CPU test of this script, tiny sizes
+#
+# Environment:
+#   OUT         results folder (required; created): $OUT/gpu_targets_logs.tar.gz and
+#               $OUT/benchmarks/gpu/{summary.json,README.md} (copy those two into benchmarks/gpu/)
+#   SMOKE=1     tiny sizes everywhere (a test of the script on a CPU; the figures mean nothing)
+#   NO_WHEELS=1 do not install the wheel bundle .whl/ (use this Python's packages)
+#   PY          the Python (default python3)
+#   DEADLINE_S  seconds after the start past which no part runs (each part's timeout is cut to it)
+#   ROWS        which rows to measure (default all): push f16 round bench stress
+#   STRESS_SCENARIOS  the scenarios of the stress row (default: the table's seven, f16-gcas included;
+#               SMOKE: search-6v10 formation-5)
+#   WORK        scratch folder (default ${TMPDIR:-/tmp}/gpu_targets): logs, run folders, bench JSON
+#
+# Rows (issue 23's table), lanes run at the same time on the one GPU (so each figure includes
+# the others' load; XLA_PYTHON_CLIENT_PREALLOCATE=false lets them share its memory):
+#   lane P: push      `mjx-robust run push-franka --method mala --seed 0 --no-record` (whole process),
+#                     then, if it finished, its 1e5-sample stress test;
+#   lane F: f16       `mjx-robust run f16-gcas --method mala --seed 0 --no-record` (K=100, whole process);
+#   lane B: bench     scripts/bench_push.py: forward B=1..4096, gradients (design, all) B=256..4096,
+#                     and --cpu-episodes (CPU MuJoCo rows);
+#   lane S: round     scripts/bench_round.py --scenario search-6v10 --mode failures, n_y = 10..10000;
+#           stress    per scenario a one-round run (a design to test, not a result) and
+#                     `mjx-robust stress-test DIR --samples 100000` (the mode pass included);
+#                     the scenarios are split over two lanes (S1, S2).
+# Each part has its own timeout (T_* below), never past DEADLINE_S; a part stopped by it is
+# reported as such with what it had done (rounds finished, sizes measured).
+set -u
+: "${OUT:?set OUT to the results folder}"
+SMOKE=${SMOKE:-0}
+DEADLINE_S=${DEADLINE_S:-500}
+PY=${PY:-python3}
+ROWS=${ROWS:-push f16 round bench stress}
+WORK=${WORK:-${TMPDIR:-/tmp}/gpu_targets}
+REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$REPO" || exit 1
+T0=$(date +%s)
+rm -rf "$WORK"
+mkdir -p "$OUT/benchmarks/gpu" "$WORK/logs" "$WORK/runs" "$WORK/bench" || exit 1
+: > "$WORK/timings.jsonl"
+
+# -- environment -----------------------------------------------------------------------------
+export GPU_ENV_XLA_FLAGS=${GPU_ENV_XLA_FLAGS:---xla_gpu_autotune_level=0}  # shorter GPU compiles
+export JAX_DEFAULT_MATMUL_PRECISION=${JAX_DEFAULT_MATMUL_PRECISION:-highest}  # no TF32 in the physics
+{
+  echo "start $(date -u +%FT%TZ) on $(hostname), commit $(git -C "$REPO" rev-parse --short HEAD 2>/dev/null || echo unknown)"
+  echo "SMOKE=$SMOKE NO_WHEELS=${NO_WHEELS:-0} DEADLINE_S=$DEADLINE_S ROWS=$ROWS nproc=$(nproc)"
+  if [ "${NO_WHEELS:-0}" = 1 ]; then
+    # shellcheck disable=SC1091
+    GPU_ENV_PYTHON=$PY . scripts/gpu_env.sh --wheels /nonexistent --python "$PY"
+  else
+    # shellcheck disable=SC1091
+    . scripts/gpu_env.sh --python "$PY"
+  fi
+  echo "gpu_env rc=$?"
+} > "$WORK/logs/env.log" 2>&1
+cat "$WORK/logs/env.log"
+export XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONUNBUFFERED=1 RERUN_ANALYTICS=0
+(nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "no GPU (nvidia-smi absent)") > "$WORK/device.txt"
+CLI=("$PY" -m mjx_robust.cli)
+
+left() { echo $((DEADLINE_S - ($(date +%s) - T0))); }
+want() { case " $ROWS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
+
+# timed NAME TIMEOUT_S CMD...: CMD with a timeout (cut to the deadline), logged to logs/NAME.log,
+# one line in timings.jsonl (rc, wall seconds, whether the timeout stopped it, the command)
+timed() {
+  local name=$1 limit=$2 rc t1 t2 lim
+  shift 2
+  lim=$(left)
+  if [ "$lim" -le 5 ]; then
+    echo "{\"name\": \"$name\", \"skipped\": \"deadline reached\", \"t_start_s\": $(($(date +%s) - T0))}" >> "$WORK/timings.jsonl"
+    echo "[gpu_targets] skip $name (deadline reached)"
+    return 124
+  fi
+  [ "$limit" -gt "$lim" ] && limit=$lim
+  echo "[gpu_targets] $(date -u +%T) start $name (timeout ${limit}s)"
+  t1=$(date +%s.%N)
+  timeout --signal=TERM --kill-after=5 "$limit" "$@" > "$WORK/logs/$name.log" 2>&1
+  rc=$?
+  t2=$(date +%s.%N)
+  "$PY" - "$name" "$rc" "$t1" "$t2" "$limit" "$WORK/timings.jsonl" "$T0" "$@" <<'PY'
+import json, sys
+name, rc, t1, t2, limit, path, t0 = sys.argv[1:8]
+row = {"name": name, "rc": int(rc), "wall_s": round(float(t2) - float(t1), 2), "timed_out": int(rc) in (124, 137),
+       "timeout_s": int(limit), "t_start_s": round(float(t1) - float(t0), 1), "command": " ".join(sys.argv[8:])}
+with open(path, "a") as fh:
+    fh.write(json.dumps(row) + "\n")
+PY
+  echo "[gpu_targets] $(date -u +%T) done  $name rc=$rc ($(awk "BEGIN{printf \"%.0f\", $t2 - $t1}") s)"
+  return $rc
+}
+
+# the scenario's own tiny settings (ScenarioSpec.smoke) as --set arguments, for SMOKE=1
+smoke_sets() { "$PY" scripts/gpu_targets.py smoke-sets "$1"; }
+
+if [ "$SMOKE" = 1 ]; then
+  STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 formation-5}
+  # on a (shared, slow) CPU the processes share compiled functions through JAX's persistent cache
+  export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-${TMPDIR:-/tmp}/gpu_targets_smoke_jax_cache}
+  read -r -a PUSH_SET <<< "$(smoke_sets push-franka)"
+  read -r -a F16_SET <<< "$(smoke_sets f16-gcas)"
+  STRESS_N=2000; PUSH_STRESS_N=16
+  ROUND=(--scenario search-3v5 --mode failures --sizes 10,20 --substeps 2 --repeats 1 --set duration=2.0)
+  BENCH=(--sizes 1,2 --grad-sizes 2 --modes forward,grad_design --repeats 1 --cpu-episodes 1 --budget-s 120 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
+  T_PUSH=900; T_F16=600; T_ROUND=300; T_BENCH=600; T_SMALL=400; T_STRESS=300
+else
+  STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 search-12v20 grid-14 grid-57 formation-5 formation-10 f16-gcas}
+  PUSH_SET=(); F16_SET=()
+  STRESS_N=100000; PUSH_STRESS_N=100000
+  ROUND=(--scenario search-6v10 --mode failures --sizes 10,100,1000,10000 --substeps 10 --repeats 3)
+  BENCH=(--sizes 1,256,1024,4096 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
+  T_PUSH=330; T_F16=330; T_ROUND=120; T_BENCH=300; T_SMALL=90; T_STRESS=60
+fi
+# a design to stress-test, not a result: one round, no before-repair phase
+SMALL_SET=(--set rounds=1 --set quench_rounds=0 --set before_rounds=0)
+
+lane_push() {
+  want push || return 0
+  local dir=$WORK/runs/push-franka-mala-s0
+  timed push_mala "$T_PUSH" "${CLI[@]}" run push-franka --method mala --seed 0 --out "$dir" --no-record "${PUSH_SET[@]}"
+  if want stress && [ -f "$dir/summary.json" ]; then
+    timed stress_push-franka "$T_STRESS" "${CLI[@]}" stress-test "$dir" --samples $PUSH_STRESS_N --batch 4096
+  fi
+}
+
+lane_f16() {
+  want f16 || return 0
+  timed f16_mala "$T_F16" "${CLI[@]}" run f16-gcas --method mala --seed 0 --out "$WORK/runs/f16-gcas-mala-s0" --no-record "${F16_SET[@]}"
+}
+
+lane_bench() {
+  want bench || return 0
+  timed bench_push "$T_BENCH" "$PY" scripts/bench_push.py "${BENCH[@]}" --out "$WORK/bench"
+}
+
+stress_one() {  # SCENARIO: a one-round run, then its stress test
+  local s=$1 dir=$WORK/runs/$1-small sets=()
+  [ "$SMOKE" = 1 ] && read -r -a sets <<< "$(smoke_sets "$s")"
+  timed "small_run_$s" "$T_SMALL" "${CLI[@]}" run "$s" --method mala --seed 0 --out "$dir" --no-record --quiet "${sets[@]}" "${SMALL_SET[@]}"
+  if [ -f "$dir/summary.json" ]; then
+    timed "stress_$s" "$T_STRESS" "${CLI[@]}" stress-test "$dir" --samples $STRESS_N
+  else
+    echo "{\"name\": \"stress_$s\", \"skipped\": \"its one-round run did not finish\", \"t_start_s\": $(($(date +%s) - T0))}" >> "$WORK/timings.jsonl"
+  fi
+}
+
+lane_stress() {  # ROUND_FIRST SCENARIO...
+  local first=$1 s
+  shift
+  if [ "$first" = 1 ] && want round; then
+    timed round_search "$T_ROUND" "$PY" scripts/bench_round.py "${ROUND[@]}" --json "$WORK/bench/bench_round.json"
+  fi
+  want stress || return 0
+  for s in "$@"; do stress_one "$s"; done
+}
+
+# the stress scenarios over two lanes: the first (with the round bench) gets the first half
+read -r -a ALL_STRESS <<< "$STRESS_SCENARIOS"
+HALF=$(((${#ALL_STRESS[@]} + 1) / 2))
+lane_push > "$WORK/logs/lane_push.log" 2>&1 &
+PIDS=($!)
+lane_f16 > "$WORK/logs/lane_f16.log" 2>&1 &
+PIDS+=($!)
+lane_bench > "$WORK/logs/lane_bench.log" 2>&1 &
+PIDS+=($!)
+lane_stress 1 "${ALL_STRESS[@]:0:$HALF}" > "$WORK/logs/lane_s1.log" 2>&1 &
+PIDS+=($!)
+lane_stress 0 "${ALL_STRESS[@]:$HALF}" > "$WORK/logs/lane_s2.log" 2>&1 &
+PIDS+=($!)
+wait "${PIDS[@]}"
+cat "$WORK/logs/"lane_*.log
+
+# -- summary, then one tar of everything small ------------------------------------------------
+TOTAL=$(($(date +%s) - T0))
+"$PY" scripts/gpu_targets.py summary "$WORK" --out "$OUT/benchmarks/gpu" --total-s "$TOTAL" --smoke "$SMOKE" --rows "$ROWS" \
+  --stress-scenarios "$STRESS_SCENARIOS" --deadline-s "$DEADLINE_S"
+SUMMARY_RC=$?
+cp "$OUT/benchmarks/gpu/summary.json" "$OUT/benchmarks/gpu/README.md" "$WORK/" 2>/dev/null
+tar czf "$OUT/gpu_targets_logs.tar.gz" -C "$(dirname "$WORK")" --exclude='checkpoint.npz' --exclude='*.rrd' "$(basename "$WORK")"
+echo "[gpu_targets] total ${TOTAL} s (+ summary and tar $(($(date +%s) - T0 - TOTAL)) s); $OUT/benchmarks/gpu/README.md, $OUT/gpu_targets_logs.tar.gz ($(du -h "$OUT/gpu_targets_logs.tar.gz" | cut -f1))"
+exit $SUMMARY_RC
