@@ -229,6 +229,7 @@ def _cmd_matrix(args) -> int:
         deadline_s=args.deadline_s,
         imports=args.imports or [],
         log=lambda msg: print(msg, file=sys.stderr, flush=True),
+        batch=args.batch,
     )
     done = [f for f in folders if (f / "summary.json").exists()]
     if done:
@@ -383,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_mx.add_argument("--jobs", type=int, default=1, help="runs at a time, each a process with one XLA CPU thread")
     p_mx.add_argument("--deadline-s", type=float, default=None, help="stop starting runs (and interrupt them) after this many seconds")
     p_mx.add_argument("--record", action="store_true", help="write each run's rerun recording")
+    p_mx.add_argument("--batch", action="store_true", help="run the seeds of each method together: one compiled round, a vmapped seed axis")
     _add_import(p_mx)
     p_mx.set_defaults(func=_cmd_matrix)
 

@@ -98,11 +98,14 @@ def run_matrix(
     deadline_s: float | None = None,
     imports: Sequence[str] = (),
     log: Log = print,
+    batch: bool = False,
 ) -> list[Path]:
     """Run (or resume) every (method, seed) of ``scenario``, then stress-test each; returns the folders.
 
     Finished runs are skipped and stress tests of the asked size are kept, so calling it
-    again after an interruption only does what is missing.
+    again after an interruption only does what is missing. With ``batch`` the seeds of each
+    method run as one batch in this process (:func:`mjx_robust.batch.run_batch`: one compiled
+    round for all of them, the same folders).
     """
     from mjx_robust import scenarios
     from mjx_robust.runner import run_scenario, stress_test_run
@@ -114,6 +117,8 @@ def run_matrix(
     seeds = _parse_list(seeds, int, "--seeds")
     if jobs < 1:
         raise ConfigError(f"--jobs must be >= 1; got {jobs}")
+    if batch and jobs != 1:
+        raise ConfigError(f"--batch runs the seeds of a method together in this process; it does not combine with --jobs {jobs}")
     if stress_samples < 0:
         raise ConfigError(f"--stress-samples must be >= 0; got {stress_samples}")
     overrides = dict(overrides or {})
@@ -123,7 +128,29 @@ def run_matrix(
     todo = [(m, s, f) for (m, s), f in zip([(m, s) for m in methods for s in seeds], folders) if not RunFolder(f).is_finished()]
     t_end = None if deadline_s is None else time.monotonic() + deadline_s
 
-    if jobs == 1:
+    if batch:
+        from mjx_robust.batch import run_batch
+
+        for method in methods:
+            mine = [(s, f) for m, s, f in todo if m == method]
+            if not mine:
+                continue
+            if t_end is not None and time.monotonic() > t_end:
+                log(f"deadline reached: the batch of {method} not started")
+                break
+            t0 = time.perf_counter()
+            run_batch(
+                scenario,
+                [f for _, f in mine],
+                [s for s, _ in mine],
+                method=method,
+                overrides=overrides,
+                record=record,
+                imports=imports,
+                log=log,
+            )
+            log(f"  {method}: {len(mine)} runs done in {time.perf_counter() - t0:.1f} s")
+    elif jobs == 1:
         for method, seed, folder in todo:
             if t_end is not None and time.monotonic() > t_end:
                 log(f"deadline reached: {len(todo)} runs not started")
