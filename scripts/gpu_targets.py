@@ -296,6 +296,33 @@ def _stress_checks(parts: Parts, scenario: str, folder: str) -> list[dict]:
     return checks
 
 
+def _batch_check(parts: Parts, scenario: str, seeds: str) -> dict:
+    """16 runs in one batch against one run alone: at most twice its time ("little more than one")."""
+    n = len([s for s in seeds.split(",") if s])
+    one, many = parts.wall("batch_one"), parts.wall("batch_many")
+    limit = None if one is None else round(2 * one, 2)
+    agree = None
+    a = _load(parts.work / "matrix_one" / scenario / "mala-s0" / "summary.json") or {}
+    b = _load(parts.work / "matrix_batch" / scenario / "mala-s0" / "summary.json") or {}
+    if a.get("final") and b.get("final"):
+        fa, fb = a["final"]["test_cost_mean"], b["final"]["test_cost_mean"]
+        agree = abs(fa - fb) <= 1e-4 * max(1.0, abs(fa))
+    ok = None if one is None or many is None else many <= 2 * one
+    detail = "" if agree is None else ("seed 0 agrees with the run alone" if agree else "seed 0 DIFFERS from the run alone")
+    status = parts.status("batch_many", "batch", ok, detail)
+    if parts.by_name.get("batch_one", {}).get("rc", 0) != 0:
+        status = "not met (the single run failed: " + parts.status("batch_one", "batch", None) + ")"
+    return {
+        "target": f"matrix {scenario} --methods mala --batch, {n} seeds, whole process (limit: twice one seed alone)",
+        "limit_s": limit,
+        "measured_s": many,
+        "status": status,
+        "card": _card(b.get("device"), parts.machine),
+        "one_seed_s": one,
+        "seed0_test_cost_mean": [a.get("final", {}).get("test_cost_mean"), b.get("final", {}).get("test_cost_mean")],
+    }
+
+
 def summary(args) -> int:
     work, out = Path(args.work), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -325,6 +352,8 @@ def summary(args) -> int:
         checks += _stress_checks(parts, scenario, f"{scenario}-small")
     if "stress_push-franka" in parts.by_name:
         checks += _stress_checks(parts, "push-franka", "push-franka-mala-s0")
+    if "batch" in rows:
+        checks.append(_batch_check(parts, args.batch_scenario, args.batch_seeds))
     for c in checks:  # a card only where something was measured
         if c.get("measured_s") is None and c["status"].startswith("not measured"):
             c["card"] = None
@@ -337,7 +366,7 @@ def summary(args) -> int:
         "total_wall_s": args.total_s,
         "deadline_s": args.deadline_s,
         "rows": sorted(rows),
-        "lanes": "push run; f16 run; bench_push; bench_round then stress tests; stress tests: five processes at once on the one GPU",
+        "lanes": "push run; f16 run; bench_push; bench_round then stress tests; stress tests; (matrix --batch): at once on the one GPU",
         "checks": checks,
         "timings": parts.timings,
     }
@@ -361,7 +390,7 @@ def _markdown(doc: dict) -> str:
         "# GPU targets of issue 23 (scripts/gpu_targets.sh)",
         "",
         f"Machine: **{doc['device']}**; smoke: {doc['smoke']}; measured in {doc['total_wall_s']} s (deadline {doc['deadline_s']} s);",
-        f"rows: {', '.join(doc['rows'])}. Five lanes ran at the same time on the one GPU ({doc['lanes']}), so each figure",
+        f"rows: {', '.join(doc['rows'])}. The lanes ran at the same time on the one GPU ({doc['lanes']}), so each figure",
         "includes the load of the others. Every figure is from summary.json, which lists each part's command, exit code and time.",
         "",
         "| target | card | limit s | measured s | status |",
@@ -398,6 +427,8 @@ def main(argv=None) -> int:
     p.add_argument("--rows", default="push f16 round bench stress")
     p.add_argument("--stress-scenarios", default="")
     p.add_argument("--deadline-s", type=float, default=None)
+    p.add_argument("--batch-scenario", default="search-6v10")
+    p.add_argument("--batch-seeds", default="0")
     args = ap.parse_args(argv)
     if args.command == "smoke-sets":
         print(smoke_sets(args.scenario))

@@ -13,7 +13,9 @@
 #   NO_WHEELS=1 do not install the wheel bundle .whl/ (use this Python's packages)
 #   PY          the Python (default python3)
 #   DEADLINE_S  seconds after the start past which no part runs (each part's timeout is cut to it)
-#   ROWS        which rows to measure (default all): push f16 round bench stress
+#   ROWS        which rows to measure (default: push f16 round bench stress); "batch" adds a sixth lane:
+#               `mjx-robust matrix BATCH_SCENARIO --methods mala --batch` with 16 seeds against one seed
+#   BATCH_SCENARIO, BATCH_SEEDS, BATCH_ROUNDS  that lane's scenario (search-6v10), seeds (0..15), rounds (20)
 #   STRESS_SCENARIOS  the scenarios of the stress row (default: the table's seven, f16-gcas included;
 #               SMOKE: search-6v10 formation-5)
 #   WORK        scratch folder (default ${TMPDIR:-/tmp}/gpu_targets): logs, run folders, bench JSON
@@ -109,14 +111,19 @@ if [ "$SMOKE" = 1 ]; then
   STRESS_N=2000; PUSH_STRESS_N=16
   ROUND=(--scenario search-3v5 --mode failures --sizes 10,20 --substeps 2 --repeats 1 --set duration=2.0)
   BENCH=(--sizes 1,2 --grad-sizes 2 --modes forward,grad_design --repeats 1 --cpu-episodes 1 --budget-s 120 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
-  T_PUSH=900; T_F16=600; T_ROUND=300; T_BENCH=600; T_SMALL=400; T_STRESS=300
+  T_PUSH=900; T_F16=600; T_ROUND=300; T_BENCH=600; T_SMALL=400; T_STRESS=300; T_BATCH=400
+  BATCH_SCENARIO=${BATCH_SCENARIO:-toy-gaussian}; BATCH_SEEDS=${BATCH_SEEDS:-0,1}
+  BATCH_SET=()
+  want batch && read -r -a BATCH_SET <<< "$(smoke_sets "$BATCH_SCENARIO")"
 else
   STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 search-12v20 grid-14 grid-57 formation-5 formation-10 f16-gcas}
   PUSH_SET=(); F16_SET=()
   STRESS_N=100000; PUSH_STRESS_N=100000
   ROUND=(--scenario search-6v10 --mode failures --sizes 10,100,1000,10000 --substeps 10 --repeats 3)
   BENCH=(--sizes 1,256,1024,4096 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
-  T_PUSH=330; T_F16=330; T_ROUND=120; T_BENCH=300; T_SMALL=90; T_STRESS=60
+  T_PUSH=330; T_F16=330; T_ROUND=120; T_BENCH=300; T_SMALL=90; T_STRESS=60; T_BATCH=200
+  BATCH_SCENARIO=${BATCH_SCENARIO:-search-6v10}; BATCH_SEEDS=${BATCH_SEEDS:-0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15}
+  BATCH_SET=(--set "rounds=${BATCH_ROUNDS:-20}")
 fi
 # a design to stress-test, not a result: one round, no before-repair phase
 SMALL_SET=(--set rounds=1 --set quench_rounds=0 --set before_rounds=0)
@@ -161,6 +168,13 @@ lane_stress() {  # ROUND_FIRST SCENARIO...
   for s in "$@"; do stress_one "$s"; done
 }
 
+lane_batch() {  # one seed alone, then BATCH_SEEDS as one batch (the same settings)
+  want batch || return 0
+  local m=(--methods mala --stress-samples 0 "${BATCH_SET[@]}")
+  timed batch_one "$T_BATCH" "${CLI[@]}" matrix "$BATCH_SCENARIO" --seeds 0 --runs "$WORK/matrix_one" "${m[@]}"
+  timed batch_many "$T_BATCH" "${CLI[@]}" matrix "$BATCH_SCENARIO" --seeds "$BATCH_SEEDS" --batch --runs "$WORK/matrix_batch" "${m[@]}"
+}
+
 # the stress scenarios over two lanes: the first (with the round bench) gets the first half
 read -r -a ALL_STRESS <<< "$STRESS_SCENARIOS"
 HALF=$(((${#ALL_STRESS[@]} + 1) / 2))
@@ -174,13 +188,15 @@ lane_stress 1 "${ALL_STRESS[@]:0:$HALF}" > "$WORK/logs/lane_s1.log" 2>&1 &
 PIDS+=($!)
 lane_stress 0 "${ALL_STRESS[@]:$HALF}" > "$WORK/logs/lane_s2.log" 2>&1 &
 PIDS+=($!)
+lane_batch > "$WORK/logs/lane_batch.log" 2>&1 &
+PIDS+=($!)
 wait "${PIDS[@]}"
 cat "$WORK/logs/"lane_*.log
 
 # -- summary, then one tar of everything small ------------------------------------------------
 TOTAL=$(($(date +%s) - T0))
 "$PY" scripts/gpu_targets.py summary "$WORK" --out "$OUT/benchmarks/gpu" --total-s "$TOTAL" --smoke "$SMOKE" --rows "$ROWS" \
-  --stress-scenarios "$STRESS_SCENARIOS" --deadline-s "$DEADLINE_S"
+  --stress-scenarios "$STRESS_SCENARIOS" --deadline-s "$DEADLINE_S" --batch-scenario "$BATCH_SCENARIO" --batch-seeds "$BATCH_SEEDS"
 SUMMARY_RC=$?
 cp "$OUT/benchmarks/gpu/summary.json" "$OUT/benchmarks/gpu/README.md" "$WORK/" 2>/dev/null
 tar czf "$OUT/gpu_targets_logs.tar.gz" -C "$(dirname "$WORK")" --exclude='checkpoint.npz' --exclude='*.rrd' "$(basename "$WORK")"

@@ -173,3 +173,22 @@ def test_smoke_mode_runs_one_row_on_the_cpu(tmp_path):
         "work/runs/toy-gaussian-small/stress_test.json",
     } <= set(names)
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["README.md", "gpu_targets_logs.tar.gz", "summary.json"]
+
+
+def test_summary_of_the_batch_row(targets, tmp_path):
+    work = tmp_path / "work"
+    work.mkdir()
+    rows = [_timing("batch_one", wall=60.0, timeout=200), _timing("batch_many", wall=100.0, timeout=200)]
+    (work / "timings.jsonl").write_text("".join(json.dumps(t) + "\n" for t in rows))
+    for where, cost in (("matrix_one", 1.25), ("matrix_batch", 1.25000001)):
+        _write(
+            work / where / "search-6v10" / "mala-s0" / "summary.json",
+            {"final": {"test_cost_mean": cost}, "device": {"kind": "H200", "platform": "gpu"}},
+        )
+    out = tmp_path / "out"
+    args = ["summary", str(work), "--out", str(out), "--rows", "batch", "--batch-scenario", "search-6v10", "--batch-seeds", "0,1,2,3"]
+    assert targets.main(args) == 0
+    check = json.loads((out / "summary.json").read_text())["checks"][-1]
+    assert check["target"].startswith("matrix search-6v10 --methods mala --batch, 4 seeds")
+    assert check["limit_s"] == 120.0 and check["measured_s"] == 100.0 and check["one_seed_s"] == 60.0
+    assert check["status"] == "met (seed 0 agrees with the run alone)" and check["card"] == "H200 (gpu)"
