@@ -166,3 +166,28 @@ def test_a_stress_test_the_device_cannot_do_exits_2_with_one_line(passes, monkey
     assert main(["stress-test", str(passes[0]), "--batch", "100000"]) == 2
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(err) == 1 and "the stress test failed on the device: RESOURCE_EXHAUSTED" in err[0] and "--batch" in err[0], err
+
+
+def _fm(**kw):
+    base = {
+        "failures": 100,
+        "source": "the run's predicted failures",
+        "own": {"counts": [60, 40], "unmatched": 0, "share_in_reference_modes": 0.9},
+        "generic": {"unmatched": 95, "reference_samples": 1},
+    }
+    return {**base, **kw}
+
+
+def test_the_line_says_why_the_prediction_holds_few_failures():
+    narrow = runner._modes_summary(_fm())
+    assert narrow.startswith("failures by mode [60, 40] (modes of the 100 observed failures themselves)")
+    assert "the run's predicted failures (1 sample): 5% lie within a mode of the prediction" in narrow
+    assert narrow.endswith("its modes lie where 90% of the failures are but are too narrow to hold them")
+    missed = runner._modes_summary(_fm(own={"counts": [60, 40], "unmatched": 0, "share_in_reference_modes": 0.4}))
+    assert missed.endswith("its modes lie where only 40% of the failures are: it missed where this design fails most")
+    held = runner._modes_summary(_fm(generic={"unmatched": 10, "reference_samples": 30}, signature={"unmatched": 20}))
+    assert held.endswith("(30 samples): 80% have a signature the prediction has, 90% lie within a mode of the prediction")
+    sig = {"meaning": "Which hiders escape", "kinds": 9, "counts": [50, 20, 10, 5, 5, 4, 3], "other": 0}
+    none = runner._modes_summary(_fm(source=None, source_why="no predicted failure fails", observed_signature=sig))
+    assert "; by which hiders escape: 9 kinds [50, 20, 10, 5, 5, 4, +6 in 3 more]; " in none
+    assert none.endswith("no predicted modes to compare with (no predicted failure fails)")
