@@ -923,7 +923,7 @@ def _modes_summary(fm: Mapping[str, Any]) -> str:
         if held >= 0.5:
             text += f"; its modes lie where {_pct(held)} of the failures are but are too narrow to hold them"
         else:
-            text += f"; its modes lie where only {_pct(held)} of the failures are: it missed where this design fails most"
+            text += f"; its modes lie where only {_pct(held)} of the failures are: most failures are elsewhere"
     parts.append(text)
     return "; ".join(parts)
 

@@ -191,7 +191,7 @@ def _bench_checks(parts: Parts) -> list[dict]:
     forward_batch = max(sizes) if sizes else FORWARD_BATCH
     steps = doc.get("steps_per_episode") or 0
     fwd = next((r for r in rows if r["backend"] == "mjx" and r["mode"] == "forward" and r["batch"] == forward_batch), None)
-    limit_fwd = round(forward_batch * steps / FORWARD_STEPS_PER_S, 4) if steps else None
+    limit_fwd = round(forward_batch * steps / FORWARD_STEPS_PER_S, 8) if steps else None
     measured = None if fwd is None else round(fwd["seconds"], 4)
     if fwd is not None:
         status = ("met" if fwd["steps_per_s"] >= FORWARD_STEPS_PER_S else "not met") + f" ({fwd['steps_per_s']:.4g} steps/s)"

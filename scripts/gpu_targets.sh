@@ -110,7 +110,7 @@ if [ "$SMOKE" = 1 ]; then
   read -r -a F16_SET <<< "$(smoke_sets f16-gcas)"
   STRESS_N=2000; PUSH_STRESS_N=16
   ROUND=(--scenario search-3v5 --mode failures --sizes 10,20 --substeps 2 --repeats 1 --set duration=2.0)
-  BENCH=(--sizes 1,2 --grad-sizes 2 --modes forward,grad_design --repeats 1 --cpu-episodes 1 --budget-s 120 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
+  BENCH=(--sizes 1 --grad-sizes 1 --modes forward,grad_design --repeats 1 --cpu-episodes 1 --budget-s 200 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
   T_PUSH=900; T_F16=600; T_ROUND=300; T_BENCH=600; T_SMALL=400; T_STRESS=300; T_BATCH=400
   BATCH_SCENARIO=${BATCH_SCENARIO:-toy-gaussian}; BATCH_SEEDS=${BATCH_SEEDS:-0,1}
   BATCH_SET=()

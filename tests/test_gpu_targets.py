@@ -124,7 +124,7 @@ def test_summary_names_each_row_its_card_and_what_stopped_it(targets, tmp_path):
     r = checks["search-6v10 round"]
     assert r["measured_s"] == 0.08 and r["status"] == "met" and r["round_s_by_n_y"] == {"10": 0.08, "100": 0.09}
     fwd = next(c for c in doc["checks"] if c["target"].startswith("MJX push episode throughput"))
-    assert fwd["limit_s"] == round(4096 * 100 / 1e6, 4) and fwd["measured_s"] == 0.3 and fwd["status"].startswith("met (1.36e+06")
+    assert fwd["limit_s"] == round(4096 * 100 / 1e6, 8) and fwd["measured_s"] == 0.3 and fwd["status"].startswith("met (1.36e+06")
     grad = next(c for c in doc["checks"] if c["target"].startswith("push gradient rows"))
     assert grad["status"] == "not met (missing: grad_design B=4096: skipped by its --budget-s or failed)"
     cpu = next(c for c in doc["checks"] if "--cpu-episodes 5" in c["target"])

@@ -184,7 +184,7 @@ def test_the_line_says_why_the_prediction_holds_few_failures():
     assert "the run's predicted failures (1 sample): 5% lie within a mode of the prediction" in narrow
     assert narrow.endswith("its modes lie where 90% of the failures are but are too narrow to hold them")
     missed = runner._modes_summary(_fm(own={"counts": [60, 40], "unmatched": 0, "share_in_reference_modes": 0.4}))
-    assert missed.endswith("its modes lie where only 40% of the failures are: it missed where this design fails most")
+    assert missed.endswith("its modes lie where only 40% of the failures are: most failures are elsewhere")
     held = runner._modes_summary(_fm(generic={"unmatched": 10, "reference_samples": 30}, signature={"unmatched": 20}))
     assert held.endswith("(30 samples): 80% have a signature the prediction has, 90% lie within a mode of the prediction")
     sig = {"meaning": "Which hiders escape", "kinds": 9, "counts": [50, 20, 10, 5, 5, 4, 3], "other": 0}
