@@ -261,7 +261,7 @@ def _stress_checks(parts: Parts, scenario: str, folder: str) -> list[dict]:
     status = parts.status(name, "stress", None if inner is None else inner <= STRESS_LIMIT_S)
     checks = [
         {
-            "target": f"{scenario} stress test, {samples or 'the'} samples (design and initial design), in-process",
+            "target": f"{scenario} stress test{f', {samples} samples' if samples else ''} (design and initial design), in-process",
             "limit_s": STRESS_LIMIT_S,
             "measured_s": None if inner is None else round(inner, 3),
             "status": status,
@@ -286,7 +286,7 @@ def _stress_checks(parts: Parts, scenario: str, folder: str) -> list[dict]:
             crash = f"{'met' if one else 'not met'} (exit {t['rc']}, {len(lines)} line(s): {_last_line(log)})"
         checks.append(
             {
-                "target": f"{scenario} stress test at {samples or 'the'} samples: no crash (exit 0, or exit 2 with one line; limit: its timeout)",
+                "target": f"{scenario} stress test{f' at {samples} samples' if samples else ''}: no crash (exit 0, or exit 2 with one line; limit: its timeout)",
                 "limit_s": None if t is None else t.get("timeout_s"),
                 "measured_s": parts.wall(name),
                 "status": crash,

@@ -120,7 +120,8 @@ else
   PUSH_SET=(); F16_SET=()
   STRESS_N=100000; PUSH_STRESS_N=100000
   ROUND=(--scenario search-6v10 --mode failures --sizes 10,100,1000,10000 --substeps 10 --repeats 3)
-  BENCH=(--sizes 1,256,1024,4096 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
+  # sizes in the order measured: the extremes first, so a budget that runs out drops B=1024
+  BENCH=(--sizes 1,256,4096,1024 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
   T_PUSH=330; T_F16=330; T_ROUND=120; T_BENCH=300; T_SMALL=90; T_STRESS=60; T_BATCH=200
   BATCH_SCENARIO=${BATCH_SCENARIO:-search-6v10}; BATCH_SEEDS=${BATCH_SEEDS:-0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15}
   BATCH_SET=(--set "rounds=${BATCH_ROUNDS:-20}")
