@@ -114,7 +114,7 @@ if [ "$SMOKE" = 1 ]; then
   T_PUSH=900; T_F16=600; T_ROUND=300; T_BENCH=600; T_SMALL=400; T_STRESS=300; T_BATCH=400
   BATCH_SCENARIO=${BATCH_SCENARIO:-toy-gaussian}; BATCH_SEEDS=${BATCH_SEEDS:-0,1}
   BATCH_SET=()
-  want batch && read -r -a BATCH_SET <<< "$(smoke_sets "$BATCH_SCENARIO")"
+  want batch && read -r -a BATCH_SET <<< "$(smoke_sets "$BATCH_SCENARIO") --set before_rounds=0"
 else
   STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 search-12v20 grid-14 grid-57 formation-5 formation-10 f16-gcas}
   PUSH_SET=(); F16_SET=()
@@ -124,7 +124,9 @@ else
   BENCH=(--sizes 1,256,4096,1024 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
   T_PUSH=330; T_F16=330; T_ROUND=120; T_BENCH=300; T_SMALL=90; T_STRESS=60; T_BATCH=200
   BATCH_SCENARIO=${BATCH_SCENARIO:-search-6v10}; BATCH_SEEDS=${BATCH_SEEDS:-0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15}
-  BATCH_SET=(--set "rounds=${BATCH_ROUNDS:-20}")
+  # before_rounds=0: the batch shares the main rounds' compiled round; each seed's before-repair
+  # phase is still its own run_scenario engine (one compile per seed), which would dominate here
+  BATCH_SET=(--set "rounds=${BATCH_ROUNDS:-20}" --set before_rounds=0)
 fi
 # a design to stress-test, not a result: one round, no before-repair phase
 SMALL_SET=(--set rounds=1 --set quench_rounds=0 --set before_rounds=0)
