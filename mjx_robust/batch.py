@@ -11,7 +11,9 @@ or run by run, with ``mjx-robust run --resume``), and after the last round the o
 :func:`mjx_robust.runner.run_scenario` finishes each folder from its checkpoint (the
 before-repair phase, the results, the summary). The results equal separate runs' to float
 tolerance (vmapped arithmetic may sum in another order). A row's ``wall_time`` is the batch's
-round time, and ``summary.json`` says which runs shared the batch (``batch``).
+round time, and ``summary.json`` says which runs shared the batch (``batch``). The before-repair
+phase is each run's own (run_scenario's predict engine, compiled once per run): only the main
+rounds are batched.
 
 What it uses of :class:`mjx_robust.engine.Engine`: ``Engine(problem, config)``, ``init(key)``,
 ``place(state)``, ``test_set(key)``, ``round_inputs(key, k)``, the raw round ``_round(state,

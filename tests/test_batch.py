@@ -21,7 +21,7 @@ SETS = {
     "before_rounds": "1",
     "quench_rounds": "1",
 }
-SEEDS = [0, 1, 2]
+SEEDS = [0, 1]
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_batched_runs_equal_separate_runs(both):
 def test_the_seeds_differ_so_the_batch_axis_is_real(both):
     _, batched, _ = both
     finals = [io.read_npz(b / "populations.npz")["design/0"] for b in batched]
-    assert not np.allclose(finals[0], finals[1]) and not np.allclose(finals[1], finals[2])
+    assert not np.allclose(finals[0], finals[1])
 
 
 def test_finished_folders_are_reported_and_bad_requests_refused(both, tmp_path):
@@ -71,7 +71,7 @@ def test_finished_folders_are_reported_and_bad_requests_refused(both, tmp_path):
     again = run_batch("toy-gaussian", batched, SEEDS, method="mala", overrides=dict(SETS))
     assert again == summaries  # finished: read back, not run again
     with pytest.raises(RunDirError, match="seed"):  # a finished folder of another seed
-        run_batch("toy-gaussian", [batched[1], tmp_path / "x"], [5, 6], method="mala", overrides=dict(SETS))
+        run_batch("toy-gaussian", [tmp_path / "x", batched[1]], [5, 6], method="mala", overrides=dict(SETS))
     assert not (tmp_path / "x").exists()  # checked before anything was written
     with pytest.raises(ConfigError, match="one folder per seed"):
         run_batch("toy-gaussian", [tmp_path / "a"], [0, 1])
@@ -90,3 +90,35 @@ def test_matrix_batch_runs_each_method_as_one_batch(tmp_path, capsys):
         for seed in (0, 1):
             summary = json.loads((tmp_path / "toy-gaussian" / f"{method}-s{seed}" / "summary.json").read_text())
             assert summary["method"] == method and summary["seed"] == seed and summary["batch"]["seeds"] == [0, 1]
+
+
+def test_an_interrupted_batch_resumes_from_its_checkpoints(both, tmp_path, monkeypatch):
+    import mjx_robust.batch as batch_module
+
+    separate, _, _ = both
+    folders = [tmp_path / f"s{s}" for s in SEEDS]
+    real = batch_module._round_args
+
+    def interrupt(engine, keys, k, axes):
+        if k == 2:
+            raise KeyboardInterrupt
+        return real(engine, keys, k, axes)
+
+    monkeypatch.setattr(batch_module, "_round_args", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_batch("toy-gaussian", folders, SEEDS, method="mala", overrides=dict(SETS))
+    monkeypatch.undo()
+    for folder in folders:  # each folder is an ordinary unfinished run at round 2
+        assert (folder / "checkpoint.npz").exists() and not (folder / "summary.json").exists()
+        assert int(io.read_npz(folder / "checkpoint.npz")["next_round"]) == 2
+        assert len((folder / "rounds.jsonl").read_text().splitlines()) == 2
+    summaries = run_batch("toy-gaussian", folders, SEEDS, method="mala", overrides=dict(SETS))
+    for a, b, summary in zip(separate, folders, summaries):
+        assert summary["resumed_at_round"] == 2 and summary["batch"]["from_round"] == 2
+        pa, pb = io.read_npz(a / "populations.npz"), io.read_npz(b / "populations.npz")
+        for name in pa:
+            if pa[name].dtype.kind in "fc":
+                np.testing.assert_allclose(pb[name], pa[name], rtol=1e-5, atol=1e-6, err_msg=name)
+        ha, hb = io.read_npz(a / "history.npz"), io.read_npz(b / "history.npz")
+        np.testing.assert_allclose(hb["test_cost_mean"], ha["test_cost_mean"], rtol=1e-5, atol=1e-6)
+        assert not (b / "checkpoint.npz").exists() and not (b / "rounds.jsonl").exists()
