@@ -16,13 +16,21 @@ phase is each run's own (run_scenario's predict engine, compiled once per run): 
 rounds are batched.
 
 What it uses of :class:`mjx_robust.engine.Engine`: ``Engine(problem, config)``, ``init(key)``,
-``place(state)``, ``test_set(key)``, ``round_inputs(key, k)``, the raw round ``_round(state,
-*round_inputs, test_ys) -> (state, diagnostics)`` (vmapped here), ``mesh`` (None: one device),
-and that the state is a pytree whose leaves all carry the run (no leaf shared between seeds).
+``place(state)``, ``round_inputs(key, k)``, the data sets ``test_set(key)`` and, where the engine
+has it, ``validation_set(key)``, the raw round ``_round(state, *round_inputs, *data sets) ->
+(state, diagnostics)`` (vmapped here; the call :meth:`Engine.run` makes), ``mesh`` (None: one
+device), and that the state is a pytree whose leaves all carry the run (no leaf shared between
+seeds). Of :mod:`mjx_robust.runner`: ``_check_folder``, ``_request``, ``run_scenario`` (which
+finishes a folder whose checkpoint is at the last round) and, where they exist (the run-folder
+identity and locks of main after 8597de2), ``run_identity``, ``check_run_sizes``,
+``_check_step_sizes`` and ``RunFolder.lock``: the fallbacks marked "older runner" go once both
+sides are merged.
 """
 
 from __future__ import annotations
 
+import contextlib
+import inspect
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -35,7 +43,7 @@ import numpy as np
 from mjx_robust import runfolder as io
 from mjx_robust import sharding
 from mjx_robust.engine import HISTORY_KEYS, Engine
-from mjx_robust.errors import ConfigError
+from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
 
 __all__ = ["run_batch", "batched_round"]
@@ -61,13 +69,22 @@ def batched_round(engine: Engine, keys: Sequence[jax.Array], k: int) -> tuple[Ca
 
     An argument of ``round_inputs`` that is the same for every run (lambda, the kernel
     indices) is passed once (axis None), one that differs (the round key) is stacked (axis 0);
-    the state and the test set are always stacked.
+    the state and the data sets (:func:`data_sets`) are always stacked.
     """
     per_run = [engine.round_inputs(key, k) for key in keys]
     axes = tuple(None if all(_same(p[j], per_run[0][j]) for p in per_run[1:]) else 0 for j in range(len(per_run[0])))
     args = tuple(per_run[0][j] if axes[j] is None else _stack([p[j] for p in per_run]) for j in range(len(axes)))
-    fn = jax.jit(jax.vmap(engine._round, in_axes=(0, *axes, 0)))
+    n_sets = len(data_sets(engine, keys[0]))
+    fn = jax.jit(jax.vmap(engine._round, in_axes=(0, *axes, *([0] * n_sets))))
     return fn, args, axes
+
+
+def data_sets(engine: Engine, key: jax.Array) -> tuple[Any, ...]:
+    """The fixed data sets a run passes to every round after ``round_inputs`` (as :meth:`Engine.run` does)."""
+    sets = (engine.test_set(key),)
+    if hasattr(engine, "validation_set"):  # older engine: the test set only
+        sets += (engine.validation_set(key),)
+    return sets
 
 
 def _round_args(engine: Engine, keys: Sequence[jax.Array], k: int, axes: tuple[int | None, ...]) -> tuple[Any, ...]:
@@ -115,6 +132,8 @@ def run_batch(
     request_overrides = {**base, **({"method": method} if method is not None else {})}
     scenario = load(scenario_name, **request_overrides)
     cfg = scenario.config
+    if hasattr(runner, "check_run_sizes"):  # older runner: no size limits
+        runner.check_run_sizes(cfg)
     engine = Engine(scenario.problem, cfg)
     if engine.mesh is not None:
         raise ConfigError(
@@ -122,6 +141,11 @@ def run_batch(
             "pass --set devices=1"
         )
     run_folders = [RunFolder(f) for f in folders]
+    identity = getattr(runner, "run_identity", None)  # older runner: checkpoints carry no identity
+
+    def ident(seed: int) -> dict[str, str]:
+        return {} if identity is None else {"identity": identity(scenario, seed)}
+
     summaries: dict[int, dict[str, Any]] = {}
     todo: list[int] = []
     for i, (folder, seed) in enumerate(zip(run_folders, seeds)):
@@ -130,14 +154,37 @@ def run_batch(
             summaries[i] = io.jsonable(finished)
         else:
             todo.append(i)
+    with contextlib.ExitStack() as locks:
+        if hasattr(RunFolder, "lock"):  # older runner: no folder locks
+            for i in todo:
+                locks.enter_context(run_folders[i].lock("mjx-robust matrix --batch"))
+        for i in todo:  # again, now that no other writer can change them
+            if runner._check_folder(run_folders[i], scenario, seeds[i], resume=True) is not None:
+                raise RunDirError(f"{run_folders[i].path} was finished by another process meanwhile; run the same command again")
+        batch_info = _batched_rounds(
+            runner, engine, scenario, cfg, run_folders, seeds, todo, scenario_name, method, request_overrides, imports, ident, log
+        )
 
+    for i in todo:  # the before-repair phase, the results and the summary, as a separate run writes them
+        summary = runner.run_scenario(
+            scenario_name, run_folders[i].path, method=method, seed=seeds[i], overrides=base, resume=True, record=record, imports=imports
+        )
+        summary = {**summary, "resumed_at_round": batch_info[i]["from_round"] or None, "batch": batch_info[i]}
+        io.write_json(run_folders[i].summary, summary)
+        summaries[i] = io.jsonable(summary)
+    return [summaries[i] for i in range(len(seeds))]
+
+
+def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, scenario_name, method, request_overrides, imports, ident, log):
+    """The main rounds of the runs ``todo``, batched by the round they stand at, checkpointed per run after
+    each; returns each run's batch (its seeds, its index in it, the round it started at, its time)."""
     # where each unfinished run stands: fresh, or its checkpoint
     starts: dict[int, tuple[Any, int, dict[str, list[float]], float]] = {}
     for i in todo:
         folder = run_folders[i]
         if folder.checkpoint.exists():
             starts[i] = folder.read_checkpoint(
-                scenario.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds
+                scenario.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds, **ident(seeds[i])
             )
         else:
             starts[i] = (None, 0, {name: [] for name in HISTORY_KEYS}, 0.0)
@@ -145,7 +192,10 @@ def run_batch(
         folder = run_folders[i]
         folder.prepare()
         if not folder.request.exists():
-            request = runner._request(scenario_name, method, seeds[i], request_overrides, imports)
+            if "imports" in inspect.signature(runner._request).parameters:  # older runner: the folder names the plugins
+                request = runner._request(scenario_name, method, seeds[i], request_overrides, imports)
+            else:
+                request = runner._request(scenario_name, method, seeds[i], request_overrides)
             io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
 
     groups: dict[int, list[int]] = {}
@@ -156,7 +206,8 @@ def run_batch(
         keys = [jax.random.key(seeds[i]) for i in members]
         states = [engine.init(key) if starts[i][0] is None else engine.place(starts[i][0]) for i, key in zip(members, keys)]
         state = _stack(states)
-        tests = _stack([engine.test_set(key) for key in keys])
+        sets = [data_sets(engine, key) for key in keys]
+        tests = tuple(_stack([s[j] for s in sets]) for j in range(len(sets[0])))
         hist = {i: {name: list(starts[i][2][name]) for name in HISTORY_KEYS} for i in members}
         t0 = time.perf_counter()
         last_sync = time.perf_counter()
@@ -169,7 +220,7 @@ def run_batch(
                 fn, args, axes = batched_round(engine, keys, k)
             else:
                 args = _round_args(engine, keys, k, axes)
-            state, diag = fn(state, *args, tests)
+            state, diag = fn(state, *args, *tests)
             host_state, host_diag = sharding.to_host(state), sharding.to_host(diag)
             now = time.perf_counter()
             durable = now - last_sync >= CHECKPOINT_SYNC_S or k + 1 == cfg.rounds
@@ -180,10 +231,11 @@ def run_batch(
                 for name in HISTORY_KEYS:
                     hist[i][name].append(row[name])
                 folder = run_folders[i]
+                mine = jax.tree.map(lambda leaf, b=b: leaf[b], host_state)
+                if hasattr(runner, "_check_step_sizes"):  # older runner: no such check
+                    runner._check_step_sizes(mine, k, cfg)  # before the checkpoint, as a single run does
                 folder.append_round(k, {name: row[name] for name in HISTORY_KEYS}, durable=durable)
-                folder.write_checkpoint(
-                    jax.tree.map(lambda leaf, b=b: leaf[b], host_state), k + 1, starts[i][3] + now - t0, durable=durable
-                )
+                folder.write_checkpoint(mine, k + 1, starts[i][3] + now - t0, durable=durable, **ident(seeds[i]))
             if durable:
                 last_sync = time.perf_counter()
         for b, i in enumerate(members):
@@ -193,12 +245,4 @@ def run_batch(
                 "from_round": start,
                 "main_wall_time_s": time.perf_counter() - t0,
             }
-
-    for i in todo:  # the before-repair phase, the results and the summary, as a separate run writes them
-        summary = runner.run_scenario(
-            scenario_name, run_folders[i].path, method=method, seed=seeds[i], overrides=base, resume=True, record=record, imports=imports
-        )
-        summary = {**summary, "resumed_at_round": batch_info[i]["from_round"] or None, "batch": batch_info[i]}
-        io.write_json(run_folders[i].summary, summary)
-        summaries[i] = io.jsonable(summary)
-    return [summaries[i] for i in range(len(seeds))]
+    return batch_info
