@@ -150,7 +150,7 @@ def _cmd_stress(args) -> int:
         if "failure_rate" in report.get("before_repair", {}):
             line += f" (before repair {_g(report['before_repair'], 'failure_rate')})"
     fm = report.get("failure_modes", {})
-    if fm.get("available") and fm.get("failures"):
+    if fm.get("failures") and fm.get("summary"):
         line += f"; {fm['summary']}"
     elif fm.get("why"):
         line += f"; no failure modes: {fm['why']}"

@@ -750,6 +750,9 @@ def observed_failure_modes(
       unmatched: unlike every mode) and by signature (``-1``: a signature no predicted mode has);
     * ``summary``: one line in words (what ``mjx-robust stress-test`` prints).
 
+    ``available`` is False, with ``why``, where there are no reference modes (the observed
+    failures still get modes of their own and the summary) or the pass could not be done.
+
     Every simulation runs in batches of at most ``batch`` samples (the stress test's), so the
     pass is bounded whatever the number of failures; an accelerator that fails it anyway
     (a runtime error, e.g. of its linear-algebra library) is replaced by the host CPU
@@ -799,9 +802,10 @@ def _observed_failure_modes(scenario: Scenario, folder: RunFolder, design, key, 
     if failed is None:
         _, failed = stress_costs(problem, design, key, n, batch, spec)
     idx = np.flatnonzero(failed)
-    out: dict[str, Any] = {"available": True, "source": source, "failures": int(idx.size)}
+    # available: whether there are reference modes to sort the failures into (their own modes are found either way)
+    out: dict[str, Any] = {"available": generic is not None, "source": source, "failures": int(idx.size)}
     if generic is None:
-        out["source_why"] = "no predicted failure fails for this design and there is no estimate with failure samples"
+        out["why"] = "no predicted failure fails for this design and there is no estimate with failure samples"
     if idx.size == 0:
         out["summary"] = "no failures to sort into modes"
         return out
@@ -907,7 +911,7 @@ def _modes_summary(fm: Mapping[str, Any]) -> str:
         kinds = f"{sig['kinds']} kind{'s' if sig['kinds'] != 1 else ''}"
         parts.append(f"by {meaning}: {kinds} {_counts_text(sig['counts'], sig['kinds'], total)}")
     if fm.get("source") is None:
-        parts.append(f"no predicted modes to compare with ({fm.get('source_why', 'none')})")
+        parts.append(f"no predicted modes to compare with ({fm.get('why', 'none')})")
         return "; ".join(parts)
     pred = []
     if "signature" in fm:

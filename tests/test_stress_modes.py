@@ -188,6 +188,14 @@ def test_the_line_says_why_the_prediction_holds_few_failures():
     held = runner._modes_summary(_fm(generic={"unmatched": 10, "reference_samples": 30}, signature={"unmatched": 20}))
     assert held.endswith("(30 samples): 80% have a signature the prediction has, 90% lie within a mode of the prediction")
     sig = {"meaning": "Which hiders escape", "kinds": 9, "counts": [50, 20, 10, 5, 5, 4, 3], "other": 0}
-    none = runner._modes_summary(_fm(source=None, source_why="no predicted failure fails", observed_signature=sig))
+    none = runner._modes_summary(_fm(source=None, why="no predicted failure fails", observed_signature=sig))
     assert "; by which hiders escape: 9 kinds [50, 20, 10, 5, 5, 4, +6 in 3 more]; " in none
     assert none.endswith("no predicted modes to compare with (no predicted failure fails)")
+
+
+def test_without_reference_modes_the_failures_still_get_their_own(finished_run, tmp_path):
+    run = shutil.copytree(finished_run, tmp_path / "run")  # none of its predicted failures fails, no estimate
+    fm = _pass(run, BATCH, [])
+    assert fm["available"] is False and fm["source"] is None and "no predicted failure fails" in fm["why"]
+    assert fm["failures"] > 0 and sum(fm["own"]["counts"]) + fm["own"]["unmatched"] == fm["failures"]
+    assert "generic" not in fm and fm["summary"].endswith(f"no predicted modes to compare with ({fm['why']})")
