@@ -516,12 +516,18 @@ def test_d12_step_sizes_outside_float32_are_refused_and_adaptation_to_zero_stops
         out = tmp_path / value.split("=")[0]
         refused("D12", f"--set {value}", ["run", *tiny(value), "--out", str(out)], "outside float32's range")
         assert not out.exists()
+    # adaptation is clamped to [MIN_STEP, MAX_STEP]: a violent adapt_rate cannot drive tau to 0 or inf
+    from mjx_robust.engine import MAX_STEP, MIN_STEP
+
     out = tmp_path / "adapt"
     argv = ["run", *tiny("rounds=8", "adapt_step_size=true", "adapt_rate=200"), "--out", str(out), "--no-record"]
-    refused("D12", "--set adapt_step_size=true --set adapt_rate=200", argv, "after step-size adaptation", out)
-    ck = io.read_npz(out / "checkpoint.npz")  # the last checkpoint written is a healthy one
-    assert all(np.isfinite(ck[k]) and ck[k] > 0 for k in ("step_size_design", "step_size_failure"))
-    refused("D12", "... then --resume", [*argv, "--resume"], "after step-size adaptation", out)  # not "refuses its own checkpoint"
+    works("D12", "--set adapt_step_size=true --set adapt_rate=200", argv, "ok: tau clamped")
+    hist = io.read_npz(out / "history.npz")
+    for k in ("step_size_design", "step_size_failure"):
+        assert np.all((hist[k] >= np.float32(MIN_STEP) * 0.999) & (hist[k] <= np.float32(MAX_STEP) * 1.001)), hist[k]
+    start = io.read_json(out / "run.json")["config"]["step_size_failure"]
+    assert np.any(hist["step_size_failure"] != np.float32(start))  # it did adapt
+    works("D12", "... then --resume (finished)", [*argv, "--resume"], "ok")  # its own folder is accepted
 
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
@@ -620,8 +626,10 @@ def test_d18_a_run_with_a_negative_seed_can_be_estimated(tmp_path):
     assert io.read_json(out / "estimate.json")["estimate_seed"] == -5
 
 
-def test_d19_importance_sampling_without_a_failure_gives_an_interval_that_admits_failures(finished_run, tmp_path):
-    out = shutil.copytree(finished_run, tmp_path / "d19")
+def test_d19_importance_sampling_without_a_failure_gives_an_interval_that_admits_failures(tmp_path):
+    # a design that (almost) never fails: failure_level 30 on the toy, so the budgets draw no failure
+    out = tmp_path / "d19"
+    works("D19", "run with --set failure_level=30", ["run", *tiny("failure_level=30"), "--out", str(out), "--no-record"])
     for budget in ("10", "30"):
         works("D19", f"estimate --method is --budget {budget}", ["estimate", str(out), "--method", "is", "--budget", budget, "--no-record"])
         est = io.read_json(out / "estimate.json")
