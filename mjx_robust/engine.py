@@ -267,7 +267,9 @@ class Engine:
             )
         )
         scales, kept, score, best = self._initial_fn(state.designs, state.failures, self.test_set(key), self.validation_set(key))
-        return self.place(state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best))
+        # the compiled function's outputs are already on the mesh (placing them again would fetch
+        # arrays that span other processes' devices)
+        return state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best)
 
     def _initial_extras(self, designs, failures, test_ys, val_ys):
         """(scales, kept design, its score, its index) of the initial population.

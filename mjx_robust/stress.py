@@ -2,8 +2,10 @@
 
 The samples are drawn one key per sample index (``fold_in(key, i)``), so the
 numbers do not depend on the batch size or on how many devices share the work.
-Batches of fixed size go through one compiled function, so memory stays bounded
-whatever ``n``.
+Batches of fixed size go through one compiled function, so the device's memory stays
+bounded whatever ``n``; the host keeps each sample's cost and failure flag (for the
+quantiles, the histograms and the failure-mode pass), so host memory grows with ``n``
+(the README's size limits say by how much).
 """
 
 from __future__ import annotations
