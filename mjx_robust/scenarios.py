@@ -106,6 +106,18 @@ BUILTIN: dict[str, Listing] = {
         "J >= 1: the object tips or is not pushed clear",
         (1218, 7),
     ),
+    "cartpole-lqr": Listing(
+        "mjx_robust.systems.suite.scenarios",
+        "dm-control's cart-pole (MJX builder): LQR gain multipliers vs masses, damping, motor, initial state, a push",
+        "J >= 1: the pole leans past 0.5 rad or the cart leaves +-1.6 m",
+        (4, 7),
+    ),
+    "walker-stand": Listing(
+        "mjx_robust.systems.suite.scenarios",
+        "dm-control's planar walker stands (MJX builder): PD + ankle balance gains vs torso mass, foot friction, motors, a push",
+        "J >= 1: the torso pitches past 0.5 rad or drops 0.25 m",
+        (4, 10),
+    ),
 }
 
 
