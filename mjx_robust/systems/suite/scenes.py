@@ -9,7 +9,7 @@ the suite's rewards).
 ``u = -(g * K) s`` on ``s = (x, theta, xdot, thetadot)`` clipped to the motor's ``[-1, 1]``
 (x 10 N of gear), with ``K`` the discrete LQR gain of the nominal model at the upright
 (:func:`mjx_robust.mjx.lqr_gain`) and the design ``g`` (4,) a per-state multiplier of it
-in ``[0, 2]``. Exogenous (each coordinate of ``y`` of scale about 1: the initial state and the
+in ``[0, 4]``. Exogenous (each coordinate of ``y`` of scale about 1: the initial state and the
 push are standard normals times their scale, the damping a fraction of its range): pole and cart mass, hinge damping, the motor's strength, the initial
 angle and angular velocity, and a push on the pole. Failure: the pole leans more than
 ``fall_angle`` at some step ("fell"), or the cart leaves ``+-track`` ("off_track").
@@ -91,16 +91,16 @@ class CartpoleScene:
     track: float = 1.6  # m: the cart must stay within +-track (the rail's limit is 1.8)
     q_weights: tuple[float, float, float, float] = (1.0, 10.0, 0.1, 0.1)  # LQR state weights (x, theta, xdot, thetadot)
     r_weight: float = 1.0  # LQR control weight (ctrl units)
-    gain_range: tuple[float, float] = (0.0, 2.0)  # the design: per-state multiplier of the LQR gain
-    pole_mass_scale: tuple[float, float] = (0.5, 3.0)  # x the model's 0.1 kg
-    cart_mass_scale: tuple[float, float] = (0.5, 2.0)  # x 1 kg
+    gain_range: tuple[float, float] = (0.0, 4.0)  # the design: per-state multiplier of the LQR gain
+    pole_mass_scale: tuple[float, float] = (0.7, 2.0)  # x the model's 0.1 kg
+    cart_mass_scale: tuple[float, float] = (0.5, 1.5)  # x 1 kg
     hinge_damping_max: float = 0.05  # N m s/rad, hinge damping ~ U(0, max) (the model's: 2e-6)
-    motor_scale: tuple[float, float] = (0.5, 1.2)  # x the motor's gain
+    motor_scale: tuple[float, float] = (0.7, 1.2)  # x the motor's gain
     angle0_std: float = 0.05  # rad, initial pole angle ~ N(0, std)
     angvel0_std: float = 0.2  # rad/s
     push_start: float = 1.0  # s
     push_duration: float = 0.2  # s
-    push_std: float = 1.0  # N, horizontal push on the pole's centre of mass ~ N(0, std)
+    push_std: float = 0.7  # N, horizontal push on the pole's centre of mass ~ N(0, std)
     sharpness: float = 50.0  # SmoothUniform wall steepness of the ranges above
 
     def __post_init__(self) -> None:
