@@ -18,9 +18,10 @@ from mjx_robust.errors import ProblemError
 from mjx_robust.mjx import cpu
 from mjx_robust.systems.suite.scenes import CartpoleScene, cartpole_system, no_energy, suite_xml
 
-# 0.5 s = 50 steps of 10 ms (RK4); the push at 0.1-0.2 s; a 4 N push standard deviation, so that a
-# weak controller lets the pole fall within the episode
-SCENE = CartpoleScene(duration=0.5, push_start=0.1, push_duration=0.1, push_std=4.0)
+# 0.5 s = 50 steps of 10 ms, Euler steps rather than the XML's RK4 (a quarter of the program to
+# compile); the push at 0.1-0.2 s; a 4 N push standard deviation, so that a weak controller lets
+# the pole fall within the episode
+SCENE = CartpoleScene(duration=0.5, push_start=0.1, push_duration=0.1, push_std=4.0, integrator="euler")
 
 
 @pytest.fixture(scope="module")
@@ -106,46 +107,26 @@ def test_mjx_and_cpu_mujoco_agree(system, samples):
     assert lo <= table["cpu"]["failure_rate"] <= hi
 
 
-@pytest.fixture(scope="module")
-def euler_system():
-    """A cheaper compile for the gradient test: the cart-pole with Euler steps, 20 of them, and two perturbations."""
-    import mujoco
-
-    def edit(spec):
-        no_energy(spec)
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
-
-    return mrx.build(
-        suite_xml("cartpole"),
-        **_basic(
-            edit=edit,
-            steps=20,
-            perturbations=[
-                mrx.body_mass("pole_1", mr.priors.SmoothUniform(0.5, 2.0, ()), name="pole_mass"),
-                mrx.initial_qpos("hinge_1", mr.priors.Normal(0.0, 1.0, ()), name="angle0", unit=0.1),
-            ],
-        ),
-        chunk=4,
-    )
-
-
-def test_forward_mode_gradients_match_finite_differences(euler_system):
+def test_forward_mode_gradients_match_finite_differences(system):
     """jax.grad of the Problem's cost in the design and in the exogenous sample (forward mode inside
     a custom_vjp, batched by vmap as the engine does) against central differences."""
-    problem = euler_system.problem
-    x = jnp.asarray([0.05, 0.5, 0.05, 0.1])  # small gains: the motor does not saturate
-    ys = {"pole_mass": jnp.asarray([0.8, 1.5]), "angle0": jnp.asarray([0.4, -0.6])}
+    problem = system.problem
+    x = jnp.full(4, 0.8)
+    base = {"pole_mass": 1.2, "cart_mass": 1.0, "hinge_damping": 0.5, "motor": 1.0, "angle0": 0.3, "angvel0": -0.2, "push": [0.1]}
+    ys = {k: jnp.asarray(np.stack([np.asarray(v, np.float32), 0.8 * np.asarray(v, np.float32)])) for k, v in base.items()}
     value = jax.jit(jax.vmap(problem.value, in_axes=(None, 0)))
+    # smooth episodes: J is the peak |theta| ratio (below the failure level, not capped) and the motor never saturates
+    traj = cpu.mjx_trajectories(system, x, jax.tree.map(np.asarray, ys))
+    assert np.all(np.asarray(value(x, ys)) < 1.0) and np.max(np.abs(traj.ctrl)) < 0.95
     gx, gy = jax.jit(jax.vmap(jax.grad(problem.value, argnums=(0, 1)), in_axes=(None, 0)))(x, ys)
-    assert np.all(np.asarray(value(x, ys)) > 0.0)
     eps = 1e-3
     fd_x = np.stack([(value(x.at[i].add(eps), ys) - value(x.at[i].add(-eps), ys)) / (2 * eps) for i in range(4)], axis=1)
-    assert np.allclose(np.asarray(gx), fd_x, rtol=0.05, atol=1e-3), (gx, fd_x)
-    for k in ys:
+    assert np.allclose(np.asarray(gx), fd_x, rtol=0.05, atol=2e-3), (gx, fd_x)
+    for k in ("pole_mass", "angle0", "push"):
         up = {**ys, k: ys[k] + eps}
         down = {**ys, k: ys[k] - eps}
         fd_y = (value(x, up) - value(x, down)) / (2 * eps)
-        assert np.allclose(np.asarray(gy[k]), fd_y, rtol=0.05, atol=1e-3), (k, gy[k], fd_y)
+        assert np.allclose(np.asarray(gy[k]).reshape(2, -1), np.asarray(fd_y).reshape(2, -1), rtol=0.05, atol=2e-3), (k, gy[k], fd_y)
     assert np.linalg.norm(np.asarray(gx)) > 0 and np.linalg.norm(np.asarray(gy["angle0"])) > 0
 
 

@@ -119,7 +119,7 @@ SCENARIOS = [
         run=dict(_RUN),
         record=_record,
         validate=_validate,
-        smoke={**_SMOKE, "duration": 0.2},
+        smoke={**_SMOKE, "duration": 0.2, "integrator": "euler"},
     ),
     ScenarioSpec(
         name="walker-stand",

@@ -102,8 +102,11 @@ class CartpoleScene:
     push_duration: float = 0.2  # s
     push_std: float = 0.7  # N, horizontal push on the pole's centre of mass ~ N(0, std)
     sharpness: float = 50.0  # SmoothUniform wall steepness of the ranges above
+    integrator: str = "model"  # "model": the XML's RK4; "euler": Euler steps (a smaller program to compile, tests)
 
     def __post_init__(self) -> None:
+        if self.integrator not in ("model", "euler"):
+            raise ConfigError(f"CartpoleScene: integrator must be 'model' or 'euler'; got {self.integrator!r}")
         _positive(
             self, "duration", "fall_angle", "track", "r_weight", "angle0_std", "angvel0_std", "push_duration", "push_std", "sharpness"
         )
@@ -132,7 +135,7 @@ class WalkerScene:
     motor_scale: tuple[float, float] = (0.6, 1.2)  # each leg's motors
     push_start: float = 0.2  # s
     push_duration: float = 0.2  # s
-    push_std: float = 60.0  # N, horizontal push on the torso ~ N(0, std)
+    push_std: float = 30.0  # N, horizontal push on the torso ~ N(0, std)
     sharpness: float = 50.0
 
     def __post_init__(self) -> None:
@@ -160,7 +163,15 @@ def cartpole_system(scene: CartpoleScene, chunk: int = 16):
     from mjx_robust import priors
 
     path = suite_xml("cartpole")
-    nominal = mrx.load_model(path, edit=no_energy)
+
+    def edit(spec):
+        no_energy(spec)
+        if scene.integrator == "euler":
+            import mujoco
+
+            spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+
+    nominal = mrx.load_model(path, edit=edit)
     k_lqr = mrx.lqr_gain(nominal, np.zeros(2), np.zeros(1), scene.q_weights, [scene.r_weight])  # (1, 4)
     k_lqr = jnp.asarray(k_lqr[0], jnp.float32)
     u = functools.partial(_uniform, sharpness=scene.sharpness)
@@ -186,7 +197,7 @@ def cartpole_system(scene: CartpoleScene, chunk: int = 16):
     std_normal = priors.Normal(0.0, 1.0, ())
     return mrx.build(
         path,
-        edit=no_energy,
+        edit=edit,
         policy=policy,
         design_prior=priors.SmoothUniform(lo, hi, (4,), sharpness=scene.sharpness),
         perturbations=[
