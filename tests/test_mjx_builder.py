@@ -216,3 +216,17 @@ def test_the_mlp_helper_maps_into_the_control_range():
     assert u.shape == (1,) and -1.0 <= float(u[0]) <= 1.0
     assert np.isfinite(float(prior.log_prob(w)))
     assert dataclasses.is_dataclass(SCENE)
+
+
+def test_an_episode_is_drawn_with_its_bodies(system, samples, tmp_path):
+    import rerun as rr
+
+    from mjx_robust.mjx.record import log_episode
+    from mjx_robust.recording import entity_paths, recording
+
+    path = tmp_path / "episode.rrd"
+    with recording(path):
+        out = log_episode(rr, "after/episode_0", system, jnp.ones(4), {k: v[0] for k, v in samples.items()})
+    assert out["outcome"] in system.outcomes and np.isfinite(out["cost"])
+    paths = entity_paths(path)
+    assert {"/after/episode_0/bodies/cart", "/after/episode_0/bodies/pole_1", "/after/episode_0/info"} <= set(paths)
