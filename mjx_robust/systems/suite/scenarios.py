@@ -67,18 +67,15 @@ def _problem(params):
 
 
 def _record(scenario, artifacts) -> None:
-    from mjx_robust.mjx.record import record_designs
+    from mjx_robust.systems.suite.record import record
 
-    record_designs(system_of(scenario.params), artifacts, int(scenario.params.record_episodes))
+    record(scenario, artifacts)
 
 
 def _validate(scenario, artifacts, backend: str, samples: int, seed: int) -> dict:
-    from mjx_robust.mjx.cpu import validate_designs
+    from mjx_robust.systems.suite.validate import validate
 
-    if backend != "cpu":
-        raise ConfigError(f"{scenario.name}: validation back end must be 'cpu' (MuJoCo's C library); got {backend!r}")
-    designs = {"initial": artifacts.initial_design, "repaired": artifacts.design}
-    return validate_designs(system_of(scenario.params), designs, samples, seed, substeps=int(scenario.params.cpu_substeps))
+    return validate(scenario, artifacts, backend, samples, seed)
 
 
 _RUN = {
