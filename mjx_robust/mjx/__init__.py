@@ -2,8 +2,10 @@
 
 >>> import mjx_robust as mr
 >>> from mjx_robust import mjx as mrx
+>>> from mjx_robust.systems.suite.scenes import no_energy, suite_xml
 >>> system = mrx.build(
-...     "cartpole.xml", policy=lambda k, obs, t: -obs @ k, design_prior=mr.priors.Normal(0.0, 1.0, (4, 1)),
+...     suite_xml("cartpole"), edit=no_energy,  # dm_control/suite/cartpole.xml, its energy flag off (MJX lacks it)
+...     policy=lambda k, obs, t: -obs @ k, design_prior=mr.priors.Normal(0.0, 1.0, (4, 1)),
 ...     perturbations=[mrx.body_mass("pole_1", mr.priors.SmoothUniform(0.5, 2.0))],
 ...     cost=lambda traj: jnp.max(jnp.abs(traj.qpos[:, 1])), margin=lambda traj: jnp.max(jnp.abs(traj.qpos[:, 1])) - 0.5,
 ...     duration=3.0)
