@@ -53,6 +53,11 @@ RUN = {
     "quench_rounds": 5,
     "tempering": 5.0,
     "grad_clip": 10.0,
+    # every pair computes the comm graph's lambda_2 at every step (a batched eigen-decomposition):
+    # at the core's 64 prior samples per design chain and 1,024 validation samples a round's
+    # workspace did not fit 3 GB of an H100 (RESOURCE_EXHAUSTED in syevj_batched)
+    "repair_prior_samples": 16,
+    "validation_samples": 256,
 }
 
 SMOKE = {
