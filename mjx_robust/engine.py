@@ -354,7 +354,7 @@ class Engine:
         """
         prior = self.problem.design_prior
         problem, cfg = self.problem, self.config
-        if not self.robust or scales is None:
+        if not self.robust:
 
             def logdensity(x):
                 costs = jax.vmap(lambda y: self._cost(x, y))(failures)
@@ -363,6 +363,7 @@ class Engine:
             return logdensity
         hinge = cfg.failure_weight > 0 and problem.defines_failure
         t = FAILURE_SOFTNESS
+        scales = jnp.ones(2, jnp.float32) if scales is None else scales  # unit scales unless the run's are given
 
         def robust_logdensity(x):
             costs, margins = jax.vmap(lambda y: problem.repair_terms(x, y))(failures)

@@ -42,10 +42,8 @@ def initial_design(scenario, seed: int = 0):
     from mjx_robust.engine import Engine
 
     engine = Engine(scenario.problem, scenario.config.replace(devices="1"))
-    state = engine.init(jax.random.key(seed))
-    ld = np.asarray(jax.jit(jax.vmap(engine.repair_logdensity(state.failures, 1.0)))(state.designs))
-    best = int(np.argmax(np.where(np.isfinite(ld), ld, -np.inf)))
-    return jax.tree.map(lambda leaf: np.asarray(leaf[best]), state.designs)
+    state = engine.init(jax.random.key(seed))  # its kept design is the run's design "before repair"
+    return jax.tree.map(lambda leaf: np.asarray(leaf[0]), state.kept_design)
 
 
 def _flat(tree):
