@@ -56,6 +56,7 @@ import jax
 import numpy as np
 
 from mjx_robust.errors import RunDirError
+from mjx_robust.jsonio import to_json
 
 __all__ = [
     "RunFolder",
@@ -226,22 +227,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, durable: bool = Tru
             fsync_dir(path.parent)
 
 
-def jsonable(value: Any) -> Any:
-    """Plain-JSON version of ``value`` (numpy scalars/arrays, tuples; NaN/inf as null)."""
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
+#: Plain-JSON version of a value (numpy / JAX scalars and arrays, tuples; NaN and inf as null).
+jsonable = to_json
 
 
 def write_json(path: str | os.PathLike, data: Mapping[str, Any], links: bool = True) -> None:

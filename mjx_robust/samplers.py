@@ -1,4 +1,7 @@
-"""MCMC kernels on PyTree positions: MALA, RMH and plain gradient steps ("quenching").
+"""MCMC kernels on PyTree positions: MALA, RMH, pCN and plain gradient steps ("quenching").
+
+The one kernel library of the project: the engine's chains and the failure-probability
+estimators (:mod:`mjx_robust.estimate`) take their moves from here.
 
 Each sampler is a pair of pure functions, as in blackjax: ``init(position) ->
 state`` and ``step(key, state) -> (state, info)``, with the log-density and step
@@ -12,6 +15,13 @@ What comes from blackjax and what is ours:
 * MALA is blackjax's MALA kernel (Euler step of the overdamped Langevin diffusion
   plus the asymmetric Metropolis-Hastings correction in log space) run on a
   *sanitised* log-density (below).
+* pCN (preconditioned Crank-Nicolson, ``x' = sqrt(1 - b^2) x + b xi``) is ours: it leaves
+  the standard normal ``N(0, I)`` invariant, so its Metropolis-Hastings ratio is the ratio of
+  the target to that prior, and its acceptance does not fall with the dimension.
+* :func:`metropolis_step` is ours: one MH step of ``mala``, ``rmh`` or ``pcn`` on a target given
+  by a function that returns the state (log-density, gradient) and anything else the caller
+  keeps per chain (the estimators' score, failure flag and cost); :func:`langevin` and it share
+  the MALA proposal, its log ratio and the accept/reject draw.
 * The gradient step ``x + tau * grad`` used for quenching and for the GD and DR
   baselines is ours (blackjax has no optimiser kernels).
 * :func:`sanitize` is ours: blackjax has no hook for repairing gradients. It wraps a
@@ -45,6 +55,9 @@ __all__ = [
     "rmh",
     "gradient_step",
     "langevin",
+    "pcn",
+    "metropolis_step",
+    "MOVES",
     "KERNELS",
 ]
 
@@ -208,6 +221,121 @@ def _keep_gradient_step(new_logdensity: jax.Array, old_logdensity: jax.Array, mo
     return ok & (~jnp.asarray(monotone, bool) | ~old_finite | (new_logdensity >= old_logdensity))
 
 
+# --- the pieces every Metropolis-Hastings kernel here is made of ------------------------------------
+
+
+def _mala_proposal(state: SamplerState, xi: PyTree, drift: jax.Array, sigma: jax.Array) -> PyTree:
+    """``x + drift g(x) + sigma xi``: MALA's proposal with ``drift = tau``, ``sigma = sqrt(2 tau)``."""
+    return jax.tree.map(
+        lambda p, g, n: p + drift.astype(p.dtype) * g + sigma.astype(n.dtype) * n, state.position, state.logdensity_grad, xi
+    )
+
+
+def _mala_energy(state: SamplerState, new: SamplerState, tau) -> jax.Array:
+    """blackjax.mcmc.mala's transition energy from ``state`` to ``new``."""
+    theta = jax.tree.map(lambda x, nx, g: x - nx - tau * g, state.position, new.position, new.logdensity_grad)
+    dot = sum(jnp.sum(t * t) for t in jax.tree.leaves(theta))
+    return -new.logdensity + 0.25 * (1.0 / tau) * dot
+
+
+def _mala_log_ratio(state: SamplerState, new: SamplerState, tau) -> jax.Array:
+    """MALA's log Metropolis-Hastings ratio for the move ``state -> new`` (asymmetric proposal)."""
+    return _mala_energy(new, state, tau) - _mala_energy(state, new, tau)
+
+
+def _sum_squares(tree: PyTree) -> jax.Array:
+    return sum(jnp.sum(leaf * leaf) for leaf in jax.tree.leaves(tree))
+
+
+def _pcn_proposal(state: SamplerState, xi: PyTree, step_size) -> PyTree:
+    """``sqrt(1 - b^2) x + b xi`` with ``b = min(step_size, 1)``: reversible for ``N(0, I)``."""
+    b = jnp.minimum(step_size, 1.0)
+    return jax.tree.map(lambda x, n: jnp.sqrt(1.0 - b * b) * x + b * n, state.position, xi)
+
+
+def _pcn_log_ratio(state: SamplerState, new: SamplerState) -> jax.Array:
+    """The target over the standard normal, new against old (the proposal is prior-reversible)."""
+    return new.logdensity - state.logdensity + 0.5 * (_sum_squares(new.position) - _sum_squares(state.position))
+
+
+def _rmh_proposal(state: SamplerState, xi: PyTree, step_size) -> PyTree:
+    return jax.tree.map(lambda x, n: x + jnp.sqrt(2.0 * step_size) * n, state.position, xi)
+
+
+def _metropolis(key: jax.Array, log_ratio: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(accepted, min(1, exp(log_ratio)))``; a NaN log-ratio is a rejection (as in blackjax)."""
+    log_p_accept = jnp.where(jnp.isnan(log_ratio), -jnp.inf, log_ratio)
+    p_accept = jnp.clip(jnp.exp(log_p_accept), max=1)
+    return jax.random.bernoulli(key, p_accept), p_accept
+
+
+#: The moves :func:`metropolis_step` makes.
+MOVES = ("mala", "rmh", "pcn")
+
+
+def metropolis_step(kernel: str, evaluate: Callable[[PyTree], tuple[SamplerState, Any]], step_size: float | jax.Array) -> Callable:
+    """One Metropolis-Hastings step of ``kernel`` on the target that ``evaluate`` describes.
+
+    ``evaluate(position) -> (SamplerState, aux)`` gives the target's log-density there (for
+    ``mala`` its gradient too; the other kernels ignore the gradient slot) and ``aux``, what the
+    caller keeps per chain (it moves with the position). Returns ``step(key, state, aux) ->
+    (state, aux, SamplerInfo)``. Moves: ``mala`` (``x + tau g + sqrt(2 tau) xi``, asymmetric
+    correction), ``rmh`` (``x + sqrt(2 tau) xi``), ``pcn`` (``sqrt(1 - b^2) x + b xi``,
+    ``b = min(tau, 1)``; the target is taken relative to ``N(0, I)``). A proposal whose
+    log-density is not finite, or whose log ratio is NaN, is rejected.
+    """
+    if kernel not in MOVES:
+        raise ValueError(f"unknown kernel {kernel!r}; choose one of {', '.join(MOVES)}")
+
+    def step(key: jax.Array, state: SamplerState, aux: Any = None) -> tuple[SamplerState, Any, SamplerInfo]:
+        key_noise, key_accept = jax.random.split(key)
+        xi = _gaussian_like(key_noise, state.position)
+        tau = jnp.asarray(step_size)
+        if kernel == "mala":
+            proposed = _mala_proposal(state, xi, tau, jnp.sqrt(2.0 * tau))
+        elif kernel == "rmh":
+            proposed = _rmh_proposal(state, xi, tau)
+        else:
+            proposed = _pcn_proposal(state, xi, tau)
+        new, new_aux = evaluate(proposed)
+        if kernel == "mala":
+            log_ratio = _mala_log_ratio(state, new, tau)
+        elif kernel == "rmh":
+            log_ratio = new.logdensity - state.logdensity
+        else:
+            log_ratio = _pcn_log_ratio(state, new)
+        log_ratio = jnp.where(jnp.isfinite(new.logdensity), log_ratio, -jnp.inf)
+        accept, p_accept = _metropolis(key_accept, log_ratio)
+        chosen, chosen_aux = jax.tree.map(lambda a, b: jnp.where(accept, a, b), (new, new_aux), (state, aux))
+        return chosen, chosen_aux, SamplerInfo(p_accept, accept, global_norm(state.logdensity_grad))
+
+    return step
+
+
+def pcn(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+    """Preconditioned Crank-Nicolson: ``x' = sqrt(1 - b^2) x + b xi`` (``b = min(step_size, 1)``), MH-corrected.
+
+    The proposal leaves the standard normal ``N(0, I)`` invariant, so the chain targets
+    ``logdensity_fn`` exactly by accepting with the ratio of ``logdensity_fn`` to that normal
+    (for a target ``N(0, I) x likelihood`` the ratio of the likelihoods: gradient-free, and its
+    acceptance does not fall with the dimension). ``grad_clip`` is accepted for a common
+    signature and ignored; the gradient slot holds zeros.
+    """
+    target = lambda position: _finite_or_neginf(logdensity_fn(position))  # noqa: E731
+    move = metropolis_step(
+        "pcn", lambda position: (SamplerState(position, target(position), jax.tree.map(jnp.zeros_like, position)), None), step_size
+    )
+
+    def init(position: PyTree) -> SamplerState:
+        return SamplerState(position, target(position), jax.tree.map(jnp.zeros_like, position))
+
+    def step(key: jax.Array, state: SamplerState) -> tuple[SamplerState, SamplerInfo]:
+        new, _, info = move(key, state, None)
+        return new, info._replace(grad_norm=jnp.full((), jnp.nan, jnp.float32))
+
+    return Sampler(init, step)
+
+
 class LangevinSampler(NamedTuple):
     init: Callable[[PyTree], SamplerState]
     step: Callable[..., tuple[SamplerState, SamplerInfo]]
@@ -245,12 +373,6 @@ def langevin(
     def init(position: PyTree) -> SamplerState:
         return _state_from(position, target)
 
-    def energy(state: SamplerState, new: SamplerState, tau) -> jax.Array:
-        # blackjax.mcmc.mala's transition energy from ``state`` to ``new``
-        theta = jax.tree.map(lambda x, nx, g: x - nx - tau * g, state.position, new.position, new.logdensity_grad)
-        dot = sum(jnp.sum(t * t) for t in jax.tree.leaves(theta))
-        return -new.logdensity + 0.25 * (1.0 / tau) * dot
-
     def blank(position: PyTree) -> SamplerState:
         """A placeholder state at ``position`` for ``step(..., first=True)`` (nothing evaluated)."""
         value = jax.eval_shape(target, position)
@@ -265,14 +387,9 @@ def langevin(
         first = jnp.asarray(first, bool)
         sigma = jnp.where(noise & ~first, jnp.sqrt(2 * jnp.asarray(tau)), 0.0)
         drift = jnp.where(first, 0.0, tau)
-        proposed = jax.tree.map(
-            lambda p, g, n: p + drift.astype(p.dtype) * g + sigma.astype(n.dtype) * n, state.position, state.logdensity_grad, xi
-        )
+        proposed = _mala_proposal(state, xi, drift, sigma)
         new = _state_from(proposed, target)
-        delta = energy(new, state, tau) - energy(state, new, tau)
-        log_p_accept = jnp.where(jnp.isnan(delta), -jnp.inf, delta)
-        p_accept = jnp.clip(jnp.exp(log_p_accept), max=1)
-        mh_accept = jax.random.bernoulli(key_accept, p_accept)
+        mh_accept, p_accept = _metropolis(key_accept, _mala_log_ratio(state, new, tau))
         ok = _keep_gradient_step(new.logdensity, state.logdensity, monotone)
         accept = jnp.where(noise, mh_accept, ok) | first
         rate = jnp.where(noise, p_accept, ok.astype(p_accept.dtype))

@@ -17,24 +17,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.estimate.intervals import wilson_interval
 from mjx_robust.problem import Problem
 
 __all__ = ["stress_test", "stress_costs", "wilson_interval", "histogram", "QUANTILES"]
 
 QUANTILES = (50.0, 90.0, 99.0, 99.9)
-
-
-def wilson_interval(failures: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """95 % Wilson score interval for a binomial proportion."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = failures / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    lo = 0.0 if failures == 0 else max(0.0, centre - half)
-    hi = 1.0 if failures == n else min(1.0, centre + half)
-    return (lo, hi)
 
 
 def _quantile(values: np.ndarray, q: float) -> float:

@@ -1,0 +1,53 @@
+"""The project's one JSON converter: numpy / JAX values, ``inf`` and ``nan`` to plain JSON.
+
+Every JSON file the project writes (the run folder's ``run.json``, ``summary.json``,
+``stress.json``, ``estimate.json``, ...) goes through :func:`to_json`, so a value reads back
+the same way whichever file holds it. The rule for non-finite floats is the run-folder
+store's: ``inf``, ``-inf`` and ``nan`` are written as ``null`` (strict JSON; every reader
+already takes ``null`` for "a non-finite number"). Files written before this rule that hold
+the strings ``"inf"`` / ``"-inf"`` still load: :func:`number` reads them, and ``null``, back.
+
+A leaf module: it imports nothing of mjx_robust (and JAX only if a JAX array is given).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+__all__ = ["to_json", "number"]
+
+
+def to_json(value: Any) -> Any:
+    """``value`` as plain JSON data: mappings (keys as strings), lists for tuples and arrays,
+    Python ints / floats / bools for numpy and JAX scalars, ``None`` for a non-finite float."""
+    if isinstance(value, Mapping):
+        return {str(k): to_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_json(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if type(value).__module__.startswith("jax"):  # a jax.Array: imported lazily, JAX is not needed otherwise
+        import jax
+
+        if isinstance(value, jax.Array):
+            return to_json(np.asarray(value))
+    return value
+
+
+def number(value: Any, missing: float = math.inf) -> float:
+    """A number read from JSON: ``null`` (a non-finite value) reads as ``missing``; the strings
+    ``"inf"``, ``"-inf"`` and ``"nan"`` (older files) as those floats."""
+    if value is None:
+        return missing
+    return float(value)
