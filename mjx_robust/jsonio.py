@@ -3,9 +3,11 @@
 Every JSON file the project writes (the run folder's ``run.json``, ``summary.json``,
 ``stress.json``, ``estimate.json``, ...) goes through :func:`to_json`, so a value reads back
 the same way whichever file holds it. The rule for non-finite floats is the run-folder
-store's: ``inf``, ``-inf`` and ``nan`` are written as ``null`` (strict JSON; every reader
-already takes ``null`` for "a non-finite number"). Files written before this rule that hold
-the strings ``"inf"`` / ``"-inf"`` still load: :func:`number` reads them, and ``null``, back.
+store's: ``inf``, ``-inf`` and ``nan`` are written as ``null`` (strict JSON, which has no
+non-finite numbers; every reader takes ``null`` for "a non-finite number"). ``estimate.json``
+files written before this rule hold the strings ``"inf"`` / ``"-inf"`` there; nothing reads
+those fields as numbers, so they still load. Where ``nan``, ``inf`` and ``-inf`` must be told
+apart (a checkpoint's identity), the writer encodes them itself.
 
 A leaf module: it imports nothing of mjx_robust (and JAX only if a JAX array is given).
 """
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["to_json", "number"]
+__all__ = ["to_json"]
 
 
 def to_json(value: Any) -> Any:
@@ -43,11 +45,3 @@ def to_json(value: Any) -> Any:
         if isinstance(value, jax.Array):
             return to_json(np.asarray(value))
     return value
-
-
-def number(value: Any, missing: float = math.inf) -> float:
-    """A number read from JSON: ``null`` (a non-finite value) reads as ``missing``; the strings
-    ``"inf"``, ``"-inf"`` and ``"nan"`` (older files) as those floats."""
-    if value is None:
-        return missing
-    return float(value)

@@ -361,3 +361,65 @@ def test_langevin_kernel_equals_mala_and_gradient_step(noise, reference):
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_allclose(np.asarray(g, np.float64), np.asarray(w, np.float64), rtol=1e-5, atol=1e-6)
     assert 0.05 < float(np.mean(np.asarray(got[3]))) <= 1.0  # steps were taken (and, with noise, some refused)
+
+
+def test_pcn_targets_a_gaussian_prior_times_gaussian_likelihood():
+    """pCN leaves ``N(0, I) x N(m; x, diag(s^2))`` invariant: the chains' final positions have the
+    posterior's mean ``m / (s^2 + 1)`` and variance ``s^2 / (s^2 + 1)`` (5 standard errors)."""
+    s2 = jnp.asarray([0.25, 1.0, 4.0])
+    m = jnp.asarray([1.0, -0.5, 2.0])
+
+    def logdensity(x):  # the full log-density: prior and likelihood
+        return -0.5 * jnp.sum(x * x) - 0.5 * jnp.sum((x - m) ** 2 / s2)
+
+    init = 3.0 * jax.random.normal(jax.random.key(30), (CHAINS, 3))  # over-dispersed start
+    x, acc = run_chains(samplers.pcn, logdensity, init, jax.random.key(31), 150, 0.6)
+    check_mean_cov(x, np.asarray(m / (s2 + 1.0)), np.diag(np.asarray(s2 / (s2 + 1.0))))
+    assert 0.1 < float(np.mean(acc)) < 0.95  # it moved, and it refused some moves
+
+
+def test_pcn_acceptance_does_not_fall_with_the_dimension():
+    """A likelihood on the first coordinate only: pCN's acceptance is the same in 2 and in 400
+    dimensions (the proposal is exact for the prior), while RMH's falls."""
+
+    def logdensity(x):
+        return -0.5 * jnp.sum(x * x) - 0.5 * (x[0] - 1.0) ** 2 / 0.1
+
+    rates = {}
+    for d in (2, 400):
+        init = jax.random.normal(jax.random.key(32), (500, d))
+        _, acc = run_chains(samplers.pcn, logdensity, init, jax.random.key(33), 40, 0.5)
+        _, acc_rmh = run_chains(samplers.rmh, logdensity, init, jax.random.key(33), 40, 0.125)
+        rates[d] = (float(np.mean(acc)), float(np.mean(acc_rmh)))
+    (pcn_2, rmh_2), (pcn_400, rmh_400) = rates[2], rates[400]
+    assert abs(pcn_400 - pcn_2) < 0.05, rates  # each a mean of 20 000 rates: standard error < 0.004
+    assert rmh_400 < 0.5 * rmh_2, rates
+
+
+def test_metropolis_step_rejects_a_non_finite_proposal_and_keeps_the_callers_data():
+    """``metropolis_step`` moves the caller's per-chain data with the position and never accepts a
+    proposal whose log-density is not finite."""
+
+    def at(x):  # -inf (an invalid region) for x > 0; the aux is the position's sign
+        ld = jnp.where(x[0] > 0, -jnp.inf, -0.5 * jnp.sum(x * x))
+        return samplers.SamplerState(x, ld, -x), jnp.sign(x[0])
+
+    for kernel in samplers.MOVES:
+        step = samplers.metropolis_step(kernel, at, 0.5)
+
+        def chain(x0, key, step=step):
+            state, aux = at(x0)
+
+            def body(carry, k):
+                st, a = carry
+                st, a, info = step(k, st, a)
+                return (st, a), info.is_accepted
+
+            (state, aux), accepted = jax.lax.scan(body, (state, aux), jax.random.split(key, 30))
+            return state.position, aux, accepted
+
+        init = -jnp.abs(jax.random.normal(jax.random.key(34), (200, 2)))
+        x, aux, accepted = jax.jit(jax.vmap(chain))(init, jax.random.split(jax.random.key(35), 200))
+        assert np.all(np.asarray(x[:, 0]) <= 0), kernel
+        assert np.array_equal(np.asarray(aux), np.sign(np.asarray(x[:, 0]))), kernel
+        assert 0.05 < float(np.mean(accepted)) < 0.95, kernel
