@@ -631,24 +631,24 @@ DEFAULT_ESTIMATE_BUDGET = 100_000
 
 
 def parse_estimate_options(options: Mapping[str, Any]) -> dict[str, Any]:
-    """``--set key=value`` estimator options: integers, floats, ``none`` and strings."""
+    """``--set key=value`` estimator options, each read as the type the estimators give it
+    (:func:`mjx_robust.config.parse_value`); ``none`` is None. A string that does not read as its
+    type, or a name no estimator takes, is kept as given: the estimator's checks say what is wrong."""
+    from mjx_robust.config import parse_value
+    from mjx_robust.estimate.model import option_kind
+
     out: dict[str, Any] = {}
     for key, value in options.items():
-        if not isinstance(value, str):
+        kind = option_kind(key)
+        if not isinstance(value, str) or kind is None:
             out[key] = value
-            continue
-        text = value.strip()
-        if text.lower() in ("none", "null"):
+        elif value.strip().lower() in ("none", "null"):
             out[key] = None
-            continue
-        for kind in (int, float):
-            try:
-                out[key] = kind(text)
-                break
-            except ValueError:
-                continue
         else:
-            out[key] = text
+            try:
+                out[key] = parse_value(key, value.strip(), kind)
+            except ConfigError:
+                out[key] = value
     return out
 
 

@@ -42,6 +42,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_robust import runfolder as io  # noqa: E402
+from mjx_robust.cli import parse_sets  # noqa: E402
 from mjx_robust.estimate import estimate  # noqa: E402
 from mjx_robust.scenarios import load as load_scenario  # noqa: E402
 
@@ -121,8 +122,7 @@ def resolves(ref) -> bool:
 
 
 def bench(name: str, args, run_dirs) -> dict:
-    overrides = dict(item.split("=", 1) for item in args.set or [] if item.startswith(name + ":"))
-    overrides = {k.split(":", 1)[1]: v for k, v in overrides.items()}
+    overrides = parse_sets(item.split(":", 1)[1] for item in args.set or [] if item.startswith(name + ":"))
     scenario = load_scenario(name, **overrides)
     problem = scenario.problem
     design, design_note = design_of(scenario, args.design, args.design_seed, run_dirs)

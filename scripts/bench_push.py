@@ -189,10 +189,9 @@ def main(argv=None) -> int:
     sizes = args.sizes or ("1,4,16,64" if platform == "cpu" else "1,4,16,64,256,1024,4096")
     sizes = [int(s) for s in sizes.split(",") if s]
     modes = [m for m in args.modes.split(",") if m]
-    params = {}
-    for item in args.set:
-        k, v = item.split("=", 1)
-        params[k] = float(v) if "." in v or "e" in v else int(v)
+    from mjx_robust.cli import parse_sets
+
+    params = {k: float(v) if "." in v or "e" in v else int(v) for k, v in parse_sets(args.set).items()}
     setup = make_push(params)
     problem = make_problem(params)
     steps = setup.episode.n_steps

@@ -86,7 +86,9 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--max-seconds", type=float, default=120.0, help="stop growing sizes once a round takes longer")
     args = ap.parse_args(argv)
-    overrides = dict(item.split("=", 1) for item in (args.set or []))
+    from mjx_robust.cli import parse_sets
+
+    overrides = parse_sets(args.set or [])
     dev = device_info()
     rows = []
     print(

@@ -67,13 +67,9 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
         name, sets = PRESETS[spec]
         return name, dict(sets)
     name, _, rest = spec.partition(":")
-    sets = {}
-    for item in filter(None, rest.split(",")):
-        k, sep, v = item.partition("=")
-        if not sep:
-            raise SystemExit(f"bad override {item!r} in {spec!r}: expected key=value")
-        sets[k] = v
-    return name, sets
+    from mjx_robust.cli import parse_sets
+
+    return name, parse_sets(filter(None, rest.split(",")))
 
 
 def load_avg() -> list[float]:

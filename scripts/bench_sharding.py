@@ -74,7 +74,9 @@ def main(argv=None):
     ap.add_argument("--platform", default="cpu", choices=("cpu", "gpu"))
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    overrides = dict(item.split("=", 1) for item in args.set)
+    from mjx_robust.cli import parse_sets
+
+    overrides = parse_sets(args.set)
     rows = []
     for n in [int(s) for s in args.devices.split(",")]:
         env = dict(os.environ)

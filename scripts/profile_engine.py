@@ -60,10 +60,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the numbers here")
     args = ap.parse_args(argv)
     name, sets = PRESETS.get(args.scenario, (args.scenario, {}))
-    sets = dict(sets)
-    for item in args.set:
-        k, _, v = item.partition("=")
-        sets[k] = v
+    from mjx_robust.cli import parse_sets
+
+    sets = {**sets, **parse_sets(args.set)}
     sc = mr.scenarios.load(name, **sets)
     cfg, problem = sc.config, sc.problem
     eng = Engine(problem, cfg)

@@ -93,11 +93,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
 
+    from mjx_robust.cli import parse_sets
     from mjx_robust.config import RunConfig
     from mjx_robust.engine import Engine
     from mjx_robust.systems.push.scenarios import make_problem, make_push
 
-    overrides = dict(kv.split("=", 1) for kv in args.set)
+    overrides = parse_sets(args.set)
     rows = []
     iters = [None] if args.iterations is None else [int(v) for v in args.iterations.split(",")]
     for it in iters:

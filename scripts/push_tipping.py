@@ -29,11 +29,9 @@ import numpy as np  # noqa: E402
 
 def _variant(text):
     name, _, rest = text.partition(":")
-    over = {}
-    for part in filter(None, rest.split(";")):
-        k, _, v = part.partition("=")
-        over[k.strip()] = v.strip()
-    return name.strip(), over
+    from mjx_robust.cli import parse_sets
+
+    return name.strip(), parse_sets(filter(None, rest.split(";")))
 
 
 def main(argv=None) -> int:
@@ -47,13 +45,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
 
+    from mjx_robust.cli import parse_sets
     from mjx_robust.config import RunConfig
     from mjx_robust.engine import Engine
     from mjx_robust.systems.push.episode import OUTCOMES
     from mjx_robust.systems.push.scenarios import make_problem, make_push
     from mjx_robust.systems.push.validate import compare, cpu_outcomes, mjx_outcomes, plans, sample_objects
 
-    base = dict(kv.split("=", 1) for kv in args.set)
+    base = parse_sets(args.set)
     report = {"command": " ".join(sys.argv), "variants": {}}
     for text in args.variants.split("|"):
         name, over = _variant(text)

@@ -142,6 +142,11 @@ _INT_NAMES = {  # the wording of the range checks below, for a value that is not
 }
 
 
+def option_kind(name: str) -> type | None:
+    """The type an estimator option has (``int``, ``float``, ``str``), or None for a name no method takes."""
+    return int if name in _INT_OPTIONS else float if name in _FLOAT_OPTIONS else str if name in _STR_OPTIONS else None
+
+
 def _check_option_types(method: str, opts: dict[str, Any]) -> None:
     """Each option has its kind (an integer, a finite number, a name; ``None`` where the default is
     chosen from the budget), so that a string or a negative seed is a ConfigError, not a traceback."""
