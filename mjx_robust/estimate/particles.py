@@ -88,7 +88,6 @@ class _Levels(NamedTuple):
     next_level: Callable  # (particles, level) -> (new level, log potentials, final?)
     below: Callable | None  # (particles, new level) -> the failures left below it, counted at this level (subset)
     final_weight: Callable  # (particles, level) -> the weight h of each final particle
-    diagnostics: tuple[str, ...]  # the options the summary reports
 
 
 def _hinge(s):
@@ -151,7 +150,6 @@ def _smc_levels(model: _Model, opts: dict) -> _Levels:
         next_level=next_level,
         below=None,
         final_weight=lambda parts, level: jnp.where(parts.f, jnp.exp(-lik(level, jnp.where(parts.s > -jnp.inf, parts.s, 0.0))), 0.0),
-        diagnostics=("ess_fraction",),
     )
 
 
@@ -178,7 +176,6 @@ def _subset_levels(model: _Model, opts: dict) -> _Levels:
         next_level=next_level,
         below=lambda parts, lvl: (parts.f & (parts.s < lvl)).astype(jnp.float32),  # predicate failures below the next level
         final_weight=lambda parts, level: parts.f.astype(jnp.float32),
-        diagnostics=("p0",),
     )
 
 
@@ -380,7 +377,7 @@ def _particle_summary(raw: dict, budget: int, opts: dict) -> dict:
         "distinct_ancestors": int(raw["ancestors"]),
         "interval_normal": [max(0.0, p - Z95 * sd), min(1.0, p + Z95 * sd)],
     }
-    diag.update({name: opts[name] for name in ("ess_fraction", "p0") if name in opts})
+    diag.update({name: opts[name] for name in ("ess_fraction", "p0") if name in opts})  # smc's, subset's
     kept = int(failed.sum())
     return {
         "p": p,
