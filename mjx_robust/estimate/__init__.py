@@ -246,7 +246,7 @@ def estimate(
         ``smc``: ``particles`` (from the budget), ``moves`` (5 per level), ``kernel`` (``mala``,
         ``rmh``, ``pcn``), ``ess_fraction`` (0.7), ``step_size``, ``max_levels``, ``smoothing``
         (``probit``, or ``hinge``);
-        ``subset``: ``particles``, ``moves``, ``kernel`` (``pcn``, ``mala``), ``p0`` (0.1),
+        ``subset``: ``particles``, ``moves``, ``kernel`` (``pcn``, ``mala``), ``p0`` (0.2),
         ``step_size``, ``max_levels``.
     """
     budget, opts, core, extra = _prepare(problem, design, method, budget, predicted_failures, sharding, options)
