@@ -20,6 +20,11 @@
 # SEEDS=0,1: a smaller matrix. CPU_SCENARIOS="a b": scenarios run on the host's CPU cores instead
 # (JAX_PLATFORMS=cpu, one process per run, XLA on one thread each), beside the GPU ones: the
 # latency-bound pure-JAX games gain nothing from the card. STRESS=N: stress samples (default 1e5).
+# BATCH=1: one process per (scenario, method) with `matrix --batch` (the seeds of a method share one
+# compiled round), each under `timeout -s INT` at 85 % of DEADLINE so its checkpoints are packed;
+# MEMFRAC=0.03 (and MEMFRAC_<scenario>=...) caps each GPU process's share of the card.
+# VARIANT=paper: the paper's exact method (config.paper_settings()) in RUNS/SCENARIO-paper, plus
+# PAPER_SET_<scenario>="k=v k=v" for a scenario whose own defaults depart from the paper.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/gpu_out}
@@ -58,6 +63,13 @@ fi
 METHODS=${METHODS:-mala,rmh,gd,dr}
 SEEDS=${SEEDS:-0,1,2,3}
 CPU_SCENARIOS=${CPU_SCENARIOS:-}
+TAG=""
+if [ "${VARIANT:-}" = paper ]; then
+  TAG=paper
+  for kv in $($PY -c 'from mjx_robust.config import paper_settings as p; print(" ".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in p().items()))'); do
+    EXTRA+=(--set "$kv")
+  done
+fi
 
 pids=()
 for s in $SCENARIOS $CPU_SCENARIOS; do
@@ -70,14 +82,36 @@ for s in $SCENARIOS $CPU_SCENARIOS; do
   v=${s//-/_}; m_var=METHODS_$v; s_var=SEEDS_$v
   methods=${!m_var:-$METHODS}; seeds=${!s_var:-$SEEDS}
   # leave the last 15 % of the call for stress tests, validation and packing
+  if [ -n "$TAG" ]; then
+    extra=("${EXTRA[@]}" --tag "$TAG"); p_var=PAPER_SET_$v
+    for kv in ${!p_var:-}; do extra+=(--set "$kv"); done
+  else
+    extra=("${EXTRA[@]}")
+  fi
+  if [ "${BATCH:-0}" = 1 ]; then
+    f_var=MEMFRAC_$v
+    for m in ${methods//,/ }; do
+      if [ $where = cpu ]; then
+        JAX_PLATFORMS=cpu timeout -s INT -k 30 $((DEADLINE * 85 / 100)) $PY -m mjx_robust.cli matrix "$s" --methods "$m" \
+          --seeds "$seeds" --runs "$RUNS" --batch --stress-samples "$n" "${extra[@]}" > "$WORK/matrix_$s${TAG:+-$TAG}_$m.log" 2>&1 &
+      else
+        XLA_PYTHON_CLIENT_MEM_FRACTION=${!f_var:-${MEMFRAC:-0.03}} timeout -s INT -k 30 $((DEADLINE * 85 / 100)) \
+          $PY -m mjx_robust.cli matrix "$s" --methods "$m" --seeds "$seeds" --runs "$RUNS" --batch --stress-samples "$n" \
+          "${extra[@]}" > "$WORK/matrix_$s${TAG:+-$TAG}_$m.log" 2>&1 &
+      fi
+      pids+=($!)
+      echo "[gpu_matrix] started matrix $s $m --batch on the $where (pid $!)"
+    done
+    continue
+  fi
   if [ $where = cpu ]; then
     njobs=$(( $(echo "$methods" | tr ',' '\n' | wc -l) * $(echo "$seeds" | tr ',' '\n' | wc -l) ))
     JAX_PLATFORMS=cpu $PY -m mjx_robust.cli matrix "$s" --methods "$methods" --seeds "$seeds" --runs "$RUNS" \
-      --jobs "$njobs" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
+      --jobs "$njobs" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${extra[@]}" \
       > "$WORK/matrix_$s.log" 2>&1 &
   else
     $PY -m mjx_robust.cli matrix "$s" --methods "$methods" --seeds "$seeds" --runs "$RUNS" \
-      --jobs "$JOBS" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${EXTRA[@]}" \
+      --jobs "$JOBS" --deadline-s $((DEADLINE * 85 / 100)) --stress-samples "$n" "${extra[@]}" \
       > "$WORK/matrix_$s.log" 2>&1 &
   fi
   pids+=($!)
@@ -101,7 +135,7 @@ done
   for s in $SCENARIOS $CPU_SCENARIOS; do
     for m in ${METHODS//,/ }; do
       for k in ${SEEDS//,/ }; do
-        d=$RUNS/$s/$m-s$k
+        d=$RUNS/$s${TAG:+-$TAG}/$m-s$k
         st=missing
         [ -f "$d/run.json" ] && st=unfinished
         [ -f "$d/summary.json" ] && st=finished
