@@ -6,9 +6,11 @@
     mjx-robust validate DIR --backend cpu --samples N
     mjx-robust record DIR
     mjx-robust estimate DIR --method mc|is|smc|subset [--budget N] [--set option=value ...]
-    mjx-robust matrix SCENARIO --methods mala,rmh,gd,dr --seeds 0,1,2,3 [--runs runs] [--jobs N]
+    mjx-robust matrix SCENARIO [--methods M,M,...] [--seeds S,S,...] [--runs runs] [--jobs N]
     mjx-robust plot DIR... --out PNG [--histograms PNG]
-    mjx-robust report DIR... --out REPORT.md
+    mjx-robust report DIR... --out REPORT.md [--plots FOLDER]
+    mjx-robust reproduce SCENARIO... [--quick] [--out FOLDER]   (matrix + plots + report)
+    mjx-robust defaults [NAME]   (the matrix's methods, seeds and stress samples)
     mjx-robust sanity SCENARIO... [--samples N] [--json OUT]
 
 ``--import MODULE`` (repeatable, or ``MJX_ROBUST_IMPORT``) imports a module or ``.py`` file
@@ -27,6 +29,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from mjx_robust.config import ESTIMATE_BUDGET, METHODS, STRESS_SAMPLES, config_defaults, matrix_defaults
 from mjx_robust.errors import MjxRobustError
 
 __all__ = ["main"]
@@ -239,7 +242,9 @@ def _cmd_matrix(args) -> int:
         log=lambda msg: print(msg, file=sys.stderr, flush=True),
         batch=args.batch,
     )
-    done = [f for f in folders if (f / "summary.json").exists()]
+    from mjx_robust.runfolder import RunFolder
+
+    done = [f for f in folders if RunFolder(f).is_finished()]
     if done:
         print(markdown_table(collect(done), title=f"{folders[0].parent.name}: {len(done)} of {len(folders)} runs finished"))
     if len(done) < len(folders):
@@ -275,6 +280,12 @@ def _cmd_report(args) -> int:
             raise MjxRobustError(f"--figure expects MATRIX:LABEL=PATH, got {item!r}")
         label, path = item.split("=", 1)
         figures[label] = path
+    if args.plots:  # linked from the report's folder (relative paths), or from here when it prints
+        from mjx_robust.experiments import plot_matrices
+
+        base = os.path.dirname(os.path.abspath(args.out)) if args.out else os.getcwd()
+        for label, path in plot_matrices(records, args.plots).items():
+            figures.setdefault(label, os.path.relpath(os.path.abspath(path), base))
     expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None
     reasons = read_json(args.missing) if args.missing else None
     text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)
@@ -287,6 +298,37 @@ def _cmd_report(args) -> int:
         print(f"wrote {_shown(args.out)} ({len(records)} runs)")
     else:
         print(text)
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from mjx_robust.experiments import reproduce
+
+    report = reproduce(
+        args.scenarios,
+        methods=args.methods,
+        seeds=args.seeds,
+        runs=args.runs,
+        out=args.out or os.path.join(args.runs, "report" + ("-quick" if args.quick else "")),
+        overrides=parse_sets(args.set or []),
+        quick=args.quick,
+        stress_samples=args.stress_samples,
+        jobs=args.jobs,
+        title=args.title,
+        imports=args.imports or [],
+        log=lambda msg: print(msg, file=sys.stderr, flush=True),
+    )
+    print(f"wrote {_shown(report)}")
+    return 0
+
+
+def _cmd_defaults(args) -> int:
+    values = matrix_defaults()
+    if args.name is not None:
+        print(values[args.name])
+    else:
+        for key, value in values.items():
+            print(f"{key}={value}")
     return 0
 
 
@@ -340,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_run = sub.add_parser("run", help="predict failures and repair the design of a scenario")
     p_run.add_argument("scenario")
-    p_run.add_argument("--method", choices=("mala", "rmh", "gd", "dr"), default=None, help="default: the scenario's (mala)")
+    p_run.add_argument("--method", choices=METHODS, default=None, help=f"default: the scenario's (else {_DEFAULTS['method']})")
     p_run.add_argument("--seed", type=int, default=0)
     p_run.add_argument("--out", required=True, help="run folder")
     p_run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key or scenario parameter (repeatable)")
@@ -349,7 +391,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue an interrupted run in --out (starts one if --out is empty or absent; a finished run with the same settings is reported, not rerun)",
     )
-    p_run.add_argument("--devices", default=None, help="'all' (default) or a number of local devices to shard over")
+    p_run.add_argument(
+        "--devices",
+        default=None,
+        help=f"'all' or a number of local devices to shard over (default: the scenario's, else {_DEFAULTS['devices']!r})",
+    )
     p_run.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_import(p_run)
@@ -358,9 +404,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_st = sub.add_parser("stress-test", help="evaluate a finished run's design on many prior samples")
     p_st.add_argument("run_dir")
-    p_st.add_argument("--samples", type=int, default=None, help="default: the scenario's stress_samples (100000)")
+    p_st.add_argument("--samples", type=int, default=None, help=f"default: the run's stress_samples (else {STRESS_SAMPLES})")
     p_st.add_argument("--batch", type=int, default=None, help="samples per compiled batch")
-    p_st.add_argument("--devices", default="all", help="'all' (default) or a number of devices to split the samples over")
+    p_st.add_argument("--devices", default=_DEFAULTS["devices"], help="'all' (default) or a number of devices to split the samples over")
     p_st.add_argument("--no-before", action="store_true", help="do not also test the initial design (before repair) on the same samples")
     p_st.add_argument("--no-modes", action="store_true", help="do not sort the observed failures into failure modes (a second pass)")
     _add_import(p_st)
@@ -375,10 +421,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_est = sub.add_parser("estimate", help="failure probability of a finished run's design, with its interval, and its failure modes")
     p_est.add_argument("run_dir")
     p_est.add_argument("--method", default="smc", help="mc, is, smc (default) or subset")
-    p_est.add_argument("--budget", type=int, default=100_000, help="simulator calls at most (default 100000)")
+    p_est.add_argument("--budget", type=int, default=ESTIMATE_BUDGET, help=f"simulator calls at most (default {ESTIMATE_BUDGET})")
     p_est.add_argument("--seed", type=int, default=None, help="default: the run's seed")
     p_est.add_argument("--set", action="append", metavar="OPTION=VALUE", help="an option of the method, e.g. particles=2000 (repeatable)")
-    p_est.add_argument("--devices", default="all", help="'all' (default) or a number of devices to shard the particles over")
+    p_est.add_argument("--devices", default=_DEFAULTS["devices"], help="'all' (default) or a number of devices to shard the particles over")
     p_est.add_argument("--no-modes", action="store_true", help="skip the failure modes")
     p_est.add_argument("--no-record", action="store_true", help="skip modes.rrd (one representative failure per mode)")
     _add_import(p_est)
@@ -396,12 +442,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_mx = sub.add_parser("matrix", help="run a scenario for several methods and seeds, stress-test each, tabulate")
     p_mx.add_argument("scenario")
-    p_mx.add_argument("--methods", default="mala,rmh,gd,dr")
-    p_mx.add_argument("--seeds", default="0,1,2,3")
+    _add_matrix(p_mx)
     p_mx.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
     p_mx.add_argument("--tag", default=None, help="suffix of the matrix folder (a variant: RUNS/SCENARIO-TAG)")
     p_mx.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every run (repeatable)")
-    p_mx.add_argument("--stress-samples", type=int, default=100_000, help="0 = no stress tests")
+    p_mx.add_argument("--stress-samples", type=int, default=STRESS_SAMPLES, help=f"0 = no stress tests (default {STRESS_SAMPLES})")
     p_mx.add_argument("--jobs", type=int, default=1, help="runs at a time, each a process with one XLA CPU thread")
     p_mx.add_argument("--deadline-s", type=float, default=None, help="stop starting runs (and interrupt them) after this many seconds")
     p_mx.add_argument("--record", action="store_true", help="write each run's rerun recording")
@@ -420,6 +465,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_rp.add_argument("run_dirs", nargs="+", help="run folders or folders of them (searched recursively)")
     p_rp.add_argument("--out", default=None, help="markdown file (default: print)")
     p_rp.add_argument("--title", default="Results")
+    p_rp.add_argument(
+        "--plots",
+        default=None,
+        metavar="FOLDER",
+        help="also write each matrix's curves and histograms (PNG) here, and show them in the report",
+    )
     p_rp.add_argument("--figure", action="append", metavar="MATRIX:LABEL=PATH", help="a figure to show under a matrix's table")
     p_rp.add_argument("--claims", action="store_true", help="add the table of the paper's claims with verdicts")
     p_rp.add_argument(
@@ -435,7 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_sn = sub.add_parser("sanity", help="initial-design failure rate, cost spread and gradient check of scenarios")
     p_sn.add_argument("scenarios", nargs="+")
-    p_sn.add_argument("--samples", type=int, default=100_000, help="prior samples of y for the failure rate")
+    p_sn.add_argument(
+        "--samples", type=int, default=STRESS_SAMPLES, help=f"prior samples of y for the failure rate (default {STRESS_SAMPLES})"
+    )
     p_sn.add_argument("--seed", type=int, default=0, help="the run seed whose initial design is tested")
     p_sn.add_argument("--grad-points", type=int, default=3, help="prior samples at which the gradient is checked")
     p_sn.add_argument("--batch", type=int, default=2_000, help="samples per compiled batch")
@@ -443,7 +496,33 @@ def build_parser() -> argparse.ArgumentParser:
     p_sn.add_argument("--json", default=None, help="write the rows here (rewritten after each scenario)")
     _add_import(p_sn)
     p_sn.set_defaults(func=_cmd_sanity)
+
+    p_re = sub.add_parser("reproduce", help="matrix, plots and report of one or more scenarios in one call (resumable)")
+    p_re.add_argument("scenarios", nargs="+")
+    _add_matrix(p_re)
+    p_re.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
+    p_re.add_argument("--out", default=None, help="folder of the report and its figures (default: RUNS/report, RUNS/report-quick)")
+    p_re.add_argument("--quick", action="store_true", help="each scenario at its tiny smoke size, in RUNS/SCENARIO-quick")
+    p_re.add_argument("--stress-samples", type=int, default=None, help="default: each scenario's (--quick: 1000)")
+    p_re.add_argument("--jobs", type=int, default=1, help="runs at a time, each a process with one XLA CPU thread")
+    p_re.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every run (repeatable)")
+    p_re.add_argument("--title", default="Results")
+    _add_import(p_re)
+    p_re.set_defaults(func=_cmd_reproduce)
+
+    p_df = sub.add_parser("defaults", help="the experiment matrix's defaults (methods, seeds, stress samples), for scripts")
+    p_df.add_argument("name", nargs="?", choices=tuple(matrix_defaults()), help="print only this one's value")
+    p_df.set_defaults(func=_cmd_defaults)
     return parser
+
+
+_DEFAULTS = config_defaults()
+
+
+def _add_matrix(p: argparse.ArgumentParser) -> None:
+    d = matrix_defaults()
+    p.add_argument("--methods", default=d["methods"], help=f"comma-separated (default {d['methods']})")
+    p.add_argument("--seeds", default=d["seeds"], help=f"comma-separated (default {d['seeds']})")
 
 
 def _add_import(p: argparse.ArgumentParser) -> None:

@@ -16,10 +16,32 @@ from typing import Any
 
 from mjx_robust.errors import ConfigError
 
-__all__ = ["RunConfig", "METHODS", "paper_settings", "parse_value", "override", "fields_of", "as_dict"]
+__all__ = [
+    "RunConfig",
+    "METHODS",
+    "STRESS_SAMPLES",
+    "MATRIX_METHODS",
+    "MATRIX_SEEDS",
+    "ESTIMATE_BUDGET",
+    "config_defaults",
+    "matrix_defaults",
+    "paper_settings",
+    "parse_value",
+    "override",
+    "fields_of",
+    "as_dict",
+]
 
 #: The paper's methods, each a configuration of one engine.
 METHODS = ("mala", "rmh", "gd", "dr")
+#: Prior samples of a stress test (RunConfig.stress_samples, ``mjx-robust matrix --stress-samples``, sanity).
+STRESS_SAMPLES = 100_000
+#: The experiment matrix: every method, seeds 0-3 (``mjx-robust matrix`` / ``reproduce``,
+#: :mod:`mjx_robust.experiments`, the scripts; ``mjx-robust defaults`` prints them).
+MATRIX_METHODS = METHODS
+MATRIX_SEEDS = (0, 1, 2, 3)
+#: Simulator calls at most of one ``mjx-robust estimate``.
+ESTIMATE_BUDGET = 100_000
 AGGREGATES = ("min", "softmin", "mean")
 QUENCH_TARGETS = ("both", "design", "failure")
 REPAIR_OBJECTIVES = ("robust", "paper")
@@ -64,7 +86,7 @@ class RunConfig:
     adapt_rate: float = 0.5  # per MCMC step and chain: log tau += adapt_rate * (acceptance - target)
     quench_monotone: bool = True  # noise-free gradient steps (quench, GD, DR) are kept only if they do not lower the log-density (a kept step grows the chain's step by 20 %, a refused one halves it)
     test_samples: int = 100  # fixed prior samples for the per-round test cost
-    stress_samples: int = 100_000  # samples in the stress test
+    stress_samples: int = STRESS_SAMPLES  # samples in the stress test
     stress_batch: int = 10_000  # samples per compiled batch in the stress test (bounds memory)
     before_rounds: int = -1  # rounds of predict-only against the initial design, for "before repair"; -1 = rounds
     devices: str = "all"  # local devices to split the chains over: "all" (largest count dividing both populations) or N
@@ -152,6 +174,20 @@ class RunConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
         return cls().replace(**dict(data))
+
+
+def config_defaults() -> dict[str, Any]:
+    """Every :class:`RunConfig` field's default (before a scenario's own values), without building one."""
+    return {f.name: f.default for f in dataclasses.fields(RunConfig)}
+
+
+def matrix_defaults() -> dict[str, str]:
+    """The experiment matrix's defaults as command-line strings (what ``mjx-robust defaults`` prints)."""
+    return {
+        "methods": ",".join(MATRIX_METHODS),
+        "seeds": ",".join(map(str, MATRIX_SEEDS)),
+        "stress_samples": str(STRESS_SAMPLES),
+    }
 
 
 def paper_settings() -> dict[str, Any]:

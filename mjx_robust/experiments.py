@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from mjx_robust import runfolder as io
-from mjx_robust.config import METHODS
+from mjx_robust.config import MATRIX_METHODS, MATRIX_SEEDS, METHODS, STRESS_SAMPLES
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
 
@@ -44,6 +44,7 @@ __all__ = [
     "markdown_report",
     "plot_curves",
     "plot_histograms",
+    "plot_matrices",
     "reproduce",
     "expected_runs",
 ]
@@ -88,13 +89,13 @@ def _run_command(scenario, method, seed, folder, overrides, imports) -> list[str
 
 def run_matrix(
     scenario: str,
-    methods: Sequence[str] | str = METHODS,
-    seeds: Sequence[int] | str = (0, 1, 2, 3),
+    methods: Sequence[str] | str = MATRIX_METHODS,
+    seeds: Sequence[int] | str = MATRIX_SEEDS,
     *,
     runs: str | os.PathLike = "runs",
     tag: str = "",
     overrides: Mapping[str, Any] | None = None,
-    stress_samples: int = 100_000,
+    stress_samples: int = STRESS_SAMPLES,
     record: bool = False,
     jobs: int = 1,
     deadline_s: float | None = None,
@@ -325,10 +326,10 @@ def _finished_folders(paths: Iterable[str | os.PathLike]) -> list[Path]:
         p = Path(p)
         if not p.exists():
             raise RunDirError(f"{p} does not exist")
-        if (p / "summary.json").exists():
+        if RunFolder(p).is_finished():
             out.append(p)
         else:
-            out.extend(sorted(f.parent for f in p.rglob("summary.json")))
+            out.extend(sorted(d for d in p.rglob("*") if d.is_dir() and not d.is_symlink() and RunFolder(d).is_finished()))
     return out
 
 
@@ -356,7 +357,7 @@ def collect(paths: Iterable[str | os.PathLike]) -> list[RunRecord]:
     order = {m: i for i, m in enumerate(METHODS)}
     records.sort(key=lambda r: (r.scenario, str(r.folder.parent), order.get(r.method, 99), r.seed))
     if not records:
-        raise RunDirError(f"no finished runs (summary.json) under {', '.join(str(p) for p in paths)}")
+        raise RunDirError(f"no finished runs under {', '.join(str(p) for p in paths)}")
     return records
 
 
@@ -512,7 +513,7 @@ def _groups(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
 
 
 def expected_runs(
-    scenarios: Sequence[str], methods: Sequence[str] = METHODS, seeds: Sequence[int] = (0, 1, 2, 3)
+    scenarios: Sequence[str], methods: Sequence[str] = MATRIX_METHODS, seeds: Sequence[int] = MATRIX_SEEDS
 ) -> list[tuple[str, str, int]]:
     """The (scenario, method, seed) a complete experiment has."""
     return [(s, m, k) for s in scenarios for m in methods for k in seeds]
@@ -659,11 +660,24 @@ def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Pat
     return _save(fig, out)
 
 
+def plot_matrices(records: Sequence[RunRecord], folder: str | os.PathLike) -> dict[str, Path]:
+    """Per matrix, its curves and (where its runs have stress tests) its histograms as
+    ``FOLDER/MATRIX_curves.png`` and ``FOLDER/MATRIX_histograms.png``; returns
+    ``{"MATRIX:curves": path, "MATRIX:histograms": path, ...}`` (the labels of ``markdown_report``'s figures)."""
+    folder = Path(folder)
+    figures = {}
+    for group, recs in _groups(records).items():
+        figures[f"{group}:curves"] = plot_curves(recs, folder / f"{group}_curves.png")
+        if any(r.stress and "histogram" in r.stress for r in recs):
+            figures[f"{group}:histograms"] = plot_histograms(recs, folder / f"{group}_histograms.png")
+    return figures
+
+
 def reproduce(
     scenario_names: Sequence[str],
     *,
-    methods: Sequence[str] | str = METHODS,
-    seeds: Sequence[int] | str = (0, 1, 2, 3),
+    methods: Sequence[str] | str = MATRIX_METHODS,
+    seeds: Sequence[int] | str = MATRIX_SEEDS,
     runs: str | os.PathLike = "runs",
     out: str | os.PathLike = "runs/report",
     overrides: Mapping[str, Any] | None = None,
@@ -671,13 +685,16 @@ def reproduce(
     stress_samples: int | None = None,
     jobs: int = 1,
     title: str = "Results",
+    imports: Sequence[str] = (),
     log: Log = print,
 ) -> Path:
-    """A paper experiment end to end: the matrix of each scenario, its stress tests, the curves,
-    the histograms and a markdown report in ``out``; returns the report's path.
+    """``mjx-robust reproduce``: an experiment end to end: the matrix of each scenario
+    (:func:`run_matrix`), its stress tests, the curves and histograms (:func:`plot_matrices`)
+    and a markdown report in ``out``; returns the report's path.
 
-    ``quick`` runs each scenario at its tiny smoke size (a minute on a laptop) in
-    ``RUNS/SCENARIO-quick``, to see the whole pipeline work before a full run.
+    ``stress_samples`` defaults to each scenario's own. ``quick`` runs each scenario at its
+    tiny smoke size in ``RUNS/SCENARIO-quick`` (1,000 stress samples unless its smoke size
+    says), to see the whole pipeline work before a full run.
     """
     from mjx_robust import scenarios
 
@@ -690,14 +707,10 @@ def reproduce(
         n = stress_samples if stress_samples is not None else (int(extra.get("stress_samples", 1000)) if quick else None)
         n = n if n is not None else scenarios.load(name, **extra).config.stress_samples
         folders += run_matrix(
-            name, methods, seeds, runs=runs, tag="quick" if quick else "", overrides=extra, stress_samples=n, jobs=jobs, log=log
+            name, methods, seeds, runs=runs, tag="quick" if quick else "", overrides=extra, stress_samples=n, jobs=jobs, imports=imports, log=log
         )
-    records = collect([f for f in folders if (f / "summary.json").exists()])
-    figures = {}
-    for group, recs in _groups(records).items():
-        figures[f"{group}:curves"] = str(plot_curves(recs, out / f"{group}_curves.png").relative_to(out))
-        if any(r.stress and "histogram" in r.stress for r in recs):
-            figures[f"{group}:histograms"] = str(plot_histograms(recs, out / f"{group}_histograms.png").relative_to(out))
+    records = collect([f for f in folders if RunFolder(f).is_finished()])
+    figures = {label: str(path.relative_to(out)) for label, path in plot_matrices(records, out).items()}
     report = out / "REPORT.md"
     io.atomic_write_bytes(report, markdown_report(records, title=title, figures=figures).encode())
     log(f"wrote {report}")

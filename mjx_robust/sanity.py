@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.config import STRESS_SAMPLES
 from mjx_robust.stress import QUANTILES, stress_costs, wilson_interval
 
 __all__ = ["sanity", "BAND", "FD_STEPS", "initial_design", "gradient_check"]
@@ -114,7 +115,7 @@ class _null:
 def sanity(
     name: str,
     *,
-    n: int = 100_000,
+    n: int = STRESS_SAMPLES,
     seed: int = 0,
     grad_points: int = 3,
     batch: int = 2_000,

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.config import STRESS_SAMPLES
 from mjx_robust.problem import Problem
 
 __all__ = ["stress_test", "stress_costs", "wilson_interval", "histogram", "QUANTILES"]
@@ -112,7 +113,7 @@ def stress_test(
     design: Any,
     key: jax.Array,
     *,
-    n: int = 100_000,
+    n: int = STRESS_SAMPLES,
     batch: int = 10_000,
     predicted_failures: Any | None = None,
     baseline_design: Any | None = None,
