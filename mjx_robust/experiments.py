@@ -707,7 +707,16 @@ def reproduce(
         n = stress_samples if stress_samples is not None else (int(extra.get("stress_samples", 1000)) if quick else None)
         n = n if n is not None else scenarios.load(name, **extra).config.stress_samples
         folders += run_matrix(
-            name, methods, seeds, runs=runs, tag="quick" if quick else "", overrides=extra, stress_samples=n, jobs=jobs, imports=imports, log=log
+            name,
+            methods,
+            seeds,
+            runs=runs,
+            tag="quick" if quick else "",
+            overrides=extra,
+            stress_samples=n,
+            jobs=jobs,
+            imports=imports,
+            log=log,
         )
     records = collect([f for f in folders if RunFolder(f).is_finished()])
     figures = {label: str(path.relative_to(out)) for label, path in plot_matrices(records, out).items()}
