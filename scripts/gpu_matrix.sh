@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The paper's experiment matrix (every scenario x mala, rmh, gd, dr x seeds 0-3, each run followed
+# The paper's experiment matrix (every scenario x the matrix's methods x its seeds, each run followed
 # by its stress test; push-franka runs also validated on CPU MuJoCo) in one bounded call on a CUDA
 # machine, resumable across calls:
 #
@@ -19,7 +19,8 @@
 # NO_WHEELS=1: use the packages this Python has. SCENARIOS="a b": a subset. METHODS=mala,dr and
 # SEEDS=0,1: a smaller matrix. CPU_SCENARIOS="a b": scenarios run on the host's CPU cores instead
 # (JAX_PLATFORMS=cpu, one process per run, XLA on one thread each), beside the GPU ones: the
-# latency-bound pure-JAX games gain nothing from the card. STRESS=N: stress samples (default 1e5).
+# latency-bound pure-JAX games gain nothing from the card. STRESS=N: stress samples. The defaults of
+# METHODS, SEEDS and STRESS are the library's (`mjx-robust defaults` prints them).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/gpu_out}
@@ -53,10 +54,10 @@ if [ "${SMOKE:-0}" = 1 ]; then
 else
   SCENARIOS=${SCENARIOS:-"search-6v10 search-12v20 formation-5 formation-10 grid-14 grid-57 f16-gcas push-franka"}
   EXTRA=()
-  STRESS=${STRESS:-100000}
+  STRESS=${STRESS:-$($PY -m mjx_robust.cli defaults stress_samples)}
 fi
-METHODS=${METHODS:-mala,rmh,gd,dr}
-SEEDS=${SEEDS:-0,1,2,3}
+METHODS=${METHODS:-$($PY -m mjx_robust.cli defaults methods)}
+SEEDS=${SEEDS:-$($PY -m mjx_robust.cli defaults seeds)}
 CPU_SCENARIOS=${CPU_SCENARIOS:-}
 
 pids=()

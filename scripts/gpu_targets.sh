@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Every target of issue 23 ("One GPU, the paper's runs in minutes") in one bounded call:
+# Every GPU target of the project ("One GPU, the paper's runs in minutes") in one bounded call:
 # at most DEADLINE_S seconds (default 500) from its start to its last measurement, then the
-# summary and one tar of the logs (a few seconds). Supersedes gpu_push.sh (issue 14's targets).
+# summary and one tar of the logs (a few seconds). Supersedes gpu_push.sh (the push-franka targets).
 #
 #   OUT=/some/folder bash scripts/gpu_targets.sh                        # the GPU machine, repository root
 #   SMOKE=1 NO_WHEELS=1 OUT=/tmp/gpu_smoke bash scripts/gpu_targets.sh  # a CPU test of this script, tiny sizes
@@ -20,16 +20,16 @@
 #               SMOKE: search-6v10 formation-5)
 #   WORK        scratch folder (default ${TMPDIR:-/tmp}/gpu_targets): logs, run folders, bench JSON
 #
-# Rows (issue 23's table), lanes run at the same time on the one GPU (so each figure includes
+# Rows (the targets' table), lanes run at the same time on the one GPU (so each figure includes
 # the others' load; XLA_PYTHON_CLIENT_PREALLOCATE=false lets them share its memory):
 #   lane P: push      `mjx-robust run push-franka --method mala --seed 0 --no-record` (whole process),
-#                     then, if it finished, its 1e5-sample stress test;
+#                     then, if it finished, its stress test (the default size: `mjx-robust defaults stress_samples`);
 #   lane F: f16       `mjx-robust run f16-gcas --method mala --seed 0 --no-record` (K=100, whole process);
 #   lane B: bench     scripts/bench_push.py: forward B=1..4096, gradients (design, all) B=256..4096,
 #                     and --cpu-episodes (CPU MuJoCo rows);
 #   lane S: round     scripts/bench_round.py --scenario search-6v10 --mode failures, n_y = 10..10000;
 #           stress    per scenario a one-round run (a design to test, not a result) and
-#                     `mjx-robust stress-test DIR --samples 100000` (the mode pass included);
+#                     `mjx-robust stress-test DIR --samples N` (N: that default size; the mode pass included);
 #                     the scenarios are split over two lanes (S1, S2).
 # Each part has its own timeout (T_* below), never past DEADLINE_S; a part stopped by it is
 # reported as such with what it had done (rounds finished, sizes measured).
@@ -118,7 +118,7 @@ if [ "$SMOKE" = 1 ]; then
 else
   STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 search-12v20 grid-14 grid-57 formation-5 formation-10 f16-gcas}
   PUSH_SET=(); F16_SET=()
-  STRESS_N=100000; PUSH_STRESS_N=100000
+  STRESS_N=$("${CLI[@]}" defaults stress_samples); PUSH_STRESS_N=$STRESS_N
   ROUND=(--scenario search-6v10 --mode failures --sizes 10,100,1000,10000 --substeps 10 --repeats 3)
   # sizes in the order measured: the extremes first, so a budget that runs out drops B=1024
   BENCH=(--sizes 1,256,4096,1024 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
