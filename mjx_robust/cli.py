@@ -309,7 +309,7 @@ def _cmd_reproduce(args) -> int:
         methods=args.methods,
         seeds=args.seeds,
         runs=args.runs,
-        out=args.out or os.path.join(args.runs, "report" + ("-quick" if args.quick else "")),
+        out=args.out,
         overrides=parse_sets(args.set or []),
         quick=args.quick,
         stress_samples=args.stress_samples,

@@ -679,7 +679,7 @@ def reproduce(
     methods: Sequence[str] | str = MATRIX_METHODS,
     seeds: Sequence[int] | str = MATRIX_SEEDS,
     runs: str | os.PathLike = "runs",
-    out: str | os.PathLike = "runs/report",
+    out: str | os.PathLike | None = None,
     overrides: Mapping[str, Any] | None = None,
     quick: bool = False,
     stress_samples: int | None = None,
@@ -690,7 +690,7 @@ def reproduce(
 ) -> Path:
     """``mjx-robust reproduce``: an experiment end to end: the matrix of each scenario
     (:func:`run_matrix`), its stress tests, the curves and histograms (:func:`plot_matrices`)
-    and a markdown report in ``out``; returns the report's path.
+    and a markdown report in ``out`` (default ``RUNS/report``, ``RUNS/report-quick``); returns the report's path.
 
     ``stress_samples`` defaults to each scenario's own. ``quick`` runs each scenario at its
     tiny smoke size in ``RUNS/SCENARIO-quick`` (1,000 stress samples unless its smoke size
@@ -698,7 +698,7 @@ def reproduce(
     """
     from mjx_robust import scenarios
 
-    out = Path(out)
+    out = Path(runs) / ("report-quick" if quick else "report") if out is None else Path(out)
     folders = []
     for name in scenario_names:
         spec = scenarios.spec(name)

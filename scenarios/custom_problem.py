@@ -75,7 +75,7 @@ def main(argv=None):
         n_failures=16,
         step_size_design=0.05,
         step_size_failure=0.02,
-        quench_rounds=3,
+        quench_rounds=min(3, args.rounds),
     )
     report = mr.stress_test(problem, result.design, k_stress, n=20_000, predicted_failures=result.failures)
     print(

@@ -1,6 +1,6 @@
 """Your own MuJoCo model in 30 lines: dm-control's pendulum, held upright by a PD controller.
 
-    python scenarios/own_mujoco_model.py                     # build it, replay 200 samples on MJX and CPU MuJoCo
+    python scenarios/own_mujoco_model.py [--kp 6 --kd 1]     # build it, replay 200 samples on MJX and CPU MuJoCo
     mjx-robust run pendulum-pd --import scenarios/own_mujoco_model.py --out runs/pendulum
     mjx-robust validate runs/pendulum --backend cpu --samples 1000 --import scenarios/own_mujoco_model.py
 
@@ -66,12 +66,29 @@ mr.scenarios.register(
     replace=True,
 )
 
-if __name__ == "__main__":
+
+def main(argv=None) -> int:
+    """Replay one PD design on MJX and on CPU MuJoCo over the same prior samples, and compare."""
+    import argparse
     import json
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--kp", type=float, default=6.0, help="proportional gain (default 6)")
+    ap.add_argument("--kd", type=float, default=1.0, help="derivative gain (default 1)")
+    ap.add_argument("--samples", type=int, default=200, help="prior samples replayed on both back ends (default 200)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    label = f"kp={args.kp:g}, kd={args.kd:g}"
+    report = mrx.validate_designs(pendulum(), {label: jnp.asarray([args.kp, args.kd])}, n=args.samples, seed=args.seed)
+    row = report[label]
+    print(json.dumps({k: row[k] for k in ("cpu", "mjx", "class_agreement_per_class")}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
 
     from mjx_robust import xla_cpu
 
     xla_cpu.apply()
-    report = mrx.validate_designs(pendulum(), {"kp=6, kd=1": jnp.asarray([6.0, 1.0])}, n=200, seed=0)
-    row = report["kp=6, kd=1"]
-    print(json.dumps({k: row[k] for k in ("cpu", "mjx", "class_agreement_per_class")}, indent=1))
+    sys.exit(main())
