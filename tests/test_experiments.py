@@ -42,6 +42,22 @@ def test_matrix_then_plot_then_report(tmp_path, capsys):
     mala0 = json.loads((matrix_folder(runs, "toy-gaussian", "mala", 0) / "summary.json").read_text())
     assert f"{mala0['final']['test_cost_mean']:.4g}" in text
 
+    # report --plots draws each matrix's figures there and links them from the report's folder
+    out = tmp_path / "rep"
+    assert main(["report", str(runs), "--out", str(out / "REPORT.md"), "--plots", str(out / "figs")]) == 0
+    text = (out / "REPORT.md").read_text()
+    for kind in ("curves", "histograms"):
+        assert f"![toy-gaussian:{kind}](figs/toy-gaussian_{kind}.png)" in text
+        assert (out / "figs" / f"toy-gaussian_{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # reproduce is matrix + plots + report in one call: on this finished matrix it runs nothing
+    argv = ["reproduce", "toy-gaussian", "--methods", "mala,dr", "--seeds", "0,1", "--runs", str(runs), "--stress-samples", "500"]
+    assert main([*argv, "--out", str(tmp_path / "re"), *SMALL]) == 0
+    assert all((f / "summary.json").stat().st_mtime_ns == t for f, t in stamp.items())
+    text = (tmp_path / "re" / "REPORT.md").read_text()
+    assert "![toy-gaussian:curves](toy-gaussian_curves.png)" in text and (tmp_path / "re" / "toy-gaussian_histograms.png").exists()
+    assert all(f"`{r.folder}`" in text for r in records)
+
 
 def test_matrix_runs_in_parallel_processes_and_resumes(tmp_path):
     runs = tmp_path / "runs"
