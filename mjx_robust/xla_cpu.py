@@ -1,15 +1,14 @@
 """XLA flags for the CPU back end (jaxlib 0.10.x), applied by the CLI and the tests.
 
-Measured on the 2-core development machine with jaxlib 0.10.2:
-
-* ``--xla_cpu_use_fusion_emitters=false``: XLA's new CPU fusion emitters turned MJX's
-  kinematics into code about a thousand times slower (1.5 s against 0.4 ms for one
-  ``mjx.kinematics`` of the push scene's arm).
+* ``--xla_cpu_use_fusion_emitters=false``: XLA's new CPU fusion emitters turn MJX's
+  kinematics into far slower code;
 * ``--xla_cpu_experimental_ynn_fusion_type=``: YNNPACK reduce fusions deadlocked formation
-  rounds intermittently (5 of 8 tries; 0 of 6 with them off; cf. jax-ml/jax#39257).
+  rounds intermittently (cf. jax-ml/jax#39257);
 * ``--xla_cpu_multi_thread_eigen=false``: a precaution against a second CPU hang seen in
   batched gradient episodes of the push scene (two pool threads waiting on each other in
   batched LAPACK solves).
+
+What was measured, and on which machine: benchmarks/speed/README.md, "XLA:CPU flags".
 
 They only touch the CPU back end; GPUs are unaffected. Flags must be in ``XLA_FLAGS``
 before JAX creates its CPU client, so :func:`apply` is called first thing by

@@ -61,7 +61,7 @@ def n_parameters(cfg: PolicyConfig) -> int:
 
 def design_prior(cfg: PolicyConfig, sharpness: float = 50.0) -> priors.Joint:
     """``U(-1, 1)`` on every weight (log-sigmoid walls of ``sharpness`` per box width; the
-    scenario uses 4, see ``design_wall_sharpness`` in :mod:`mjx_robust.systems.push.problem`)."""
+    scenario uses 4, see ``design_wall_sharpness`` in :mod:`mjx_robust.systems.push.scenarios`)."""
     return priors.Joint({k: priors.SmoothUniform(-1.0, 1.0, shape=s, sharpness=sharpness) for k, s in init_shapes(cfg).items()})
 
 

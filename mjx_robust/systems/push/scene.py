@@ -61,7 +61,7 @@ class SceneConfig:
     # vanish at convergence, and the forward-mode tangents came out NaN.
     timestep: float = 0.01  # s
     solver: str = "newton"  # newton | cg
-    iterations: int = 10  # constraint-solver iterations (5 let low-friction objects tumble: mjx_robust.systems.push.problem)
+    iterations: int = 10  # constraint-solver iterations (5 let low-friction objects tumble: mjx_robust.systems.push.scenarios)
     ls_iterations: int = 8  # line-search iterations
     jacobian: str = "sparse"  # sparse | dense (inertia factorisation)
     # geometry
