@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The cost of checkpointing every round (issue 17, defect 7).
+"""The cost of checkpointing every round (run-folder defect 7).
 
     python scripts/bench_checkpoint.py [--rounds 600,3000] [--dir runs/bench_checkpoint] [--json PATH]
 

@@ -365,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
             modules = [IMPORT_NAMES.get(n, n.replace("-", "_")) for n in sorted(bundle)]
             env_check = dict(os.environ, PYTHONPATH=os.pathsep.join([target, str(REPO)]))
             env_check.setdefault("JAX_PLATFORMS", "cpu")
-            # the push scene's module in this checkout (issue 12 moves it to mjx_robust/systems/push/)
+            # the push scene's module in this checkout (mjx_robust/systems/push/ since the project's layout change)
             scene = "mjx_robust.systems.push.scene" if (REPO / "mjx_robust/systems/push/scene.py").exists() else "mjx_robust.push.scene"
             cmd = [sys.executable, "-c", CHECK, target, json.dumps(modules), scene]
             subprocess.run(cmd, check=True, env=env_check, cwd=tempfile.gettempdir())

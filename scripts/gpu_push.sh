@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# All GPU measurements of issue 14 in one go (target: <= 9 minutes on one H100/H200).
+# All push-franka GPU measurements in one go (target: <= 9 minutes on one H100/H200).
 #
 #   OUT=/some/folder bash scripts/gpu_push.sh          # on the GPU machine, from the repository root
 #   SMOKE=1 NO_WHEELS=1 OUT=/tmp/gpu_smoke PY=.venv/bin/python bash scripts/gpu_push.sh   # CPU test, tiny sizes

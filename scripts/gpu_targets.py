@@ -7,7 +7,7 @@
 ``summary`` reads what the script left in WORK (``timings.jsonl``, one line per part; the run
 folders under ``runs/``; ``bench/bench_push_*.json`` and ``bench/bench_round.json``;
 ``device.txt``; ``logs/``) and writes ``DIR/summary.json`` (``device``, ``smoke``, ``checks``:
-one entry per target of issue 23 with ``target``, ``limit_s``, ``measured_s``, ``status`` and
+one entry per GPU target with ``target``, ``limit_s``, ``measured_s``, ``status`` and
 ``card``, the card that measured it) and ``DIR/README.md`` (the same as a table). A row that did
 not run is listed with the reason, never filled in.
 """
@@ -387,7 +387,7 @@ def _cell(value: Any) -> str:
 
 def _markdown(doc: dict) -> str:
     lines = [
-        "# GPU targets of issue 23 (scripts/gpu_targets.sh)",
+        "# GPU targets (scripts/gpu_targets.sh)",
         "",
         f"Machine: **{doc['device']}**; smoke: {doc['smoke']}; measured in {doc['total_wall_s']} s (deadline {doc['deadline_s']} s);",
         f"rows: {', '.join(doc['rows'])}. The lanes ran at the same time on the one GPU ({doc['lanes']}), so each figure",

@@ -4,7 +4,7 @@
 
 Reads ``OUT/timings.jsonl`` (one line per part), the run folders under ``OUT/runs`` (their
 ``summary.json``, ``history.npz``, ``validation.json``, ``stress_test.json``), ``OUT/bench/*.json``
-(``scripts/bench_push.py``) and ``OUT/device.txt``; checks the figures against issue 14's targets.
+(``scripts/bench_push.py``) and ``OUT/device.txt``; checks the figures against the push-franka targets.
 Missing parts are listed as missing, never filled in.
 """
 
@@ -134,7 +134,7 @@ def main(argv=None) -> int:
         "(push on the GPU, CPU MuJoCo validation on the host's cores, pure-JAX scenarios on the GPU), so each",
         "timing includes any slowdown from the others.",
         "",
-        "## Targets (issue 14)",
+        "## Targets",
         "",
         "| target | limit s | measured s | status |",
         "|---|---:|---:|---|",
