@@ -4,8 +4,8 @@ A matrix puts each (method, seed) run of a scenario in ``RUNS/SCENARIO[-TAG]/MET
 :func:`run_matrix` runs what is missing (resuming interrupted runs), stress-tests what
 has no stress test of the asked size, and :func:`collect` reads any set of run folders
 back into :class:`RunRecord` rows, from which :func:`markdown_report` and the plots are
-made. Nothing here re-encodes the folder format: it reads through
-:class:`~mjx_robust.runfolder.RunFolder`.
+made; :func:`reproduce` (``mjx-robust reproduce``) is the three in one call. Nothing here
+re-encodes the folder format: it reads through :class:`~mjx_robust.runfolder.RunFolder`.
 
 ``jobs > 1`` runs several runs at once as ``mjx-robust run`` processes, each pinned to
 one XLA:CPU thread (a host with many cores, or a GPU host's CPUs); ``deadline_s``
