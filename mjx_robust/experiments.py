@@ -44,6 +44,9 @@ __all__ = [
     "markdown_report",
     "plot_curves",
     "plot_histograms",
+    "report_figures",
+    "departures_markdown",
+    "add_coverage",
     "reproduce",
     "expected_runs",
 ]
@@ -280,6 +283,9 @@ class RunRecord:
     stress: dict[str, Any] | None
     validation: dict[str, Any] | None
     estimate: dict[str, Any] | None
+    #: a search plan's uncovered arena, initial and repaired (``{"initial_uncovered", "uncovered"}``),
+    #: filled by :func:`add_coverage` for the claims; None until then
+    coverage: dict[str, Any] | None = None
 
     @property
     def device(self) -> str:
@@ -504,10 +510,16 @@ def markdown_table(records: Sequence[RunRecord], title: str | None = None) -> st
 
 
 def _groups(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
-    """Records by matrix (the folder holding the method-seed folders), in order."""
+    """Records by matrix (the folder holding the method-seed folders), in order; two matrices of one
+    name in different places (``a/grid-14``, ``b/grid-14``) are told apart by their parent's name."""
+    parents: dict[str, set[Path]] = {}
+    for r in records:
+        parents.setdefault(r.folder.parent.name, set()).add(r.folder.parent)
     out: dict[str, list[RunRecord]] = {}
     for r in records:
-        out.setdefault(r.folder.parent.name, []).append(r)
+        name = r.folder.parent.name
+        key = name if len(parents[name]) == 1 else f"{r.folder.parent.parent.name}/{name}"
+        out.setdefault(key, []).append(r)
     return out
 
 
@@ -516,6 +528,114 @@ def expected_runs(
 ) -> list[tuple[str, str, int]]:
     """The (scenario, method, seed) a complete experiment has."""
     return [(s, m, k) for s in scenarios for m in methods for k in seeds]
+
+
+#: why the toolkit's repair settings depart from the paper's Algorithm 1 (config.paper_settings() restores it)
+_CORE_REASONS = {
+    "repair_objective": "the paper's repair target (mean cost over the predicted failures) lets a design trade "
+    "a few predicted failures for an average-case gain; robust adds fresh prior samples and a failure-rate term",
+    "select": "the paper returns the final chain with the best tempered posterior; validation returns the best "
+    "design on held-out prior samples, never worse than the initial one",
+    "adapt_step_size": "the paper keeps tau fixed; the design chains adapt it toward the target acceptance",
+    "quench_monotone": "the paper takes every quench / gradient step; monotone keeps a step only if it does not lower the log-density",
+}
+#: settings that exist only with a toolkit setting (no paper value): {key: (needed when, the paper's counterpart)}
+_CORE_EXTRAS = {
+    "repair_prior_samples": ("repair_objective", "none: the paper repairs against the predicted failures only"),
+    "validation_samples": ("select", "none: the paper has no held-out validation set"),
+}
+
+
+def _shown(v: Any) -> str:
+    return f"`{v}`" if not isinstance(v, float) else f"`{v:g}`"
+
+
+def departures_markdown(scenario_names: Sequence[str]) -> str:
+    """The section "Where our defaults differ from the paper" for these scenarios: each scenario's
+    ``paper_departures`` (its parameters and run keys) and, for every scenario, the core's repair
+    settings against :func:`mjx_robust.config.paper_settings` (with the scenario's own sample counts)."""
+    from mjx_robust import scenarios
+    from mjx_robust.config import RunConfig, fields_of, paper_settings
+
+    lines = [
+        "## Where our defaults differ from the paper",
+        "",
+        "Generated from the scenario specs (`paper_departures`) and `config.paper_settings()`. The paper-exact "
+        "runs pass `--set` with the paper's values (the repair settings: "
+        + ", ".join(f"`{k}={v}`" for k, v in paper_settings().items())
+        + ").",
+        "",
+        "| scenario | setting | ours | the paper's | why |",
+        "|---|---|---|---|---|",
+    ]
+    paper = paper_settings()
+    for name in dict.fromkeys(scenario_names):
+        try:
+            sp = scenarios.spec(name)
+        except Exception:  # noqa: BLE001 - an unregistered scenario (a plugin not imported): said so
+            lines.append(f"| {name} | - | - | - | not a registered scenario here: its defaults are not known |")
+            continue
+        leaves = fields_of(sp.params)
+        config = RunConfig().replace(**dict(sp.run))
+        for key, (paper_value, why) in sp.paper_departures.items():
+            if key in RunConfig.field_names():
+                ours = getattr(config, key)
+            else:
+                hits = [k for k in leaves if k == key or k.endswith("." + key)]
+                ours = leaves[hits[0]][1] if hits else "?"
+            lines.append(f"| {name} | `{key}` | {_shown(ours)} | {_shown(paper_value)} | {why} |")
+        for key, paper_value in paper.items():
+            ours = getattr(config, key)
+            if ours != paper_value:
+                lines.append(
+                    f"| {name} | `{key}` | {_shown(ours)} | {_shown(paper_value)} | {_CORE_REASONS.get(key, 'a toolkit default')} |"
+                )
+        for key, (needs, counterpart) in _CORE_EXTRAS.items():
+            if getattr(config, needs) != paper[needs]:
+                lines.append(
+                    f"| {name} | `{key}` | {_shown(getattr(config, key))} | {counterpart} | used by `{needs}={getattr(config, needs)}` |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def add_coverage(records: Sequence[RunRecord], scenario: str = "search-3v5") -> None:
+    """Fill ``coverage`` of the search runs of ``scenario`` that have a populations file: the fraction of the
+    arena no seeker comes within sensing range of, for the run's initial and its repaired design."""
+    from mjx_robust.systems.search.coverage import env_from_params, uncovered_fraction
+
+    for r in records:
+        if r.scenario != scenario or r.coverage is not None:
+            continue
+        rf = RunFolder(r.folder)
+        if not rf.populations.exists():
+            continue
+        pops = rf.read_populations()
+        if "design/0" not in pops or "initial_design/0" not in pops:
+            continue
+        env = env_from_params(r.summary.get("params", {}))
+        r.coverage = {
+            "initial_uncovered": uncovered_fraction(env, pops["initial_design/0"]),
+            "uncovered": uncovered_fraction(env, pops["design/0"]),
+            "grid_spacing_m": 0.05,
+        }
+
+
+def report_figures(records: Sequence[RunRecord], out_dir: str | os.PathLike, link_base: str | os.PathLike | None = None) -> dict[str, str]:
+    """The training curves and the stress histograms of each matrix as PNGs in ``out_dir``; returns
+    ``{MATRIX:curves|histograms: path}`` (paths relative to ``link_base``, e.g. the report's folder)."""
+    out_dir = Path(out_dir)
+    base = Path(link_base) if link_base is not None else None
+    figures = {}
+    for group, recs in _groups(records).items():
+        stem = group.replace("/", "_")
+        made = {}
+        if any("test_cost_mean" in r.history for r in recs):
+            made["curves"] = plot_curves(recs, out_dir / f"{stem}_curves.png")
+        if any(r.stress and "histogram" in r.stress for r in recs):
+            made["histograms"] = plot_histograms(recs, out_dir / f"{stem}_histograms.png")
+        for label, path in made.items():
+            figures[f"{group}:{label}"] = str(os.path.relpath(path, base) if base is not None else path)
+    return figures
 
 
 def markdown_report(
@@ -527,13 +647,25 @@ def markdown_report(
     expected: Sequence[tuple[str, str, int]] | None = None,
     missing_reasons: Mapping[str, str] | None = None,
 ) -> str:
-    """A report: the claims table (optional), which expected runs are missing and why, then one
-    section per matrix with its table, its figures and the runs it used."""
+    """A report: the claims tables (optional; one per settings variant, then where the defaults differ
+    from the paper), which expected runs are missing and why, then one section per matrix with its
+    table, its figures and the runs it used."""
     lines = [f"# {title}", "", "Generated by `mjx-robust report` from the run folders listed under each table.", ""]
     if claims:
-        from mjx_robust.claims import check_claims, markdown_claims
+        from mjx_robust.claims import claims_by_variant, markdown_claims, settings_variant
 
-        lines += ["## The paper's claims", "", markdown_claims(check_claims(records))]
+        add_coverage(records)
+        lines += [
+            "## The paper's claims",
+            "",
+            "Each claim is judged on the runs of one settings variant at a time (the runs' recorded repair settings "
+            "against `config.paper_settings()`), so the default matrix and the paper-exact matrix each get a table.",
+            "",
+        ]
+        for label, verdicts in claims_by_variant(records).items():
+            n = sum(settings_variant(r) == label for r in records)
+            lines += [f"### Claims: {label}", "", f"{n} runs.", "", markdown_claims(verdicts, heading_level=4)]
+        lines.append(departures_markdown([r.scenario for r in records]))
     if expected is not None:
         have = {(r.scenario, r.method, r.seed) for r in records}
         missing = [e for e in expected if e not in have]

@@ -185,6 +185,10 @@ class ScenarioSpec:
     validate: Callable[..., dict] | None = None
     smoke: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     signature: Callable[[Scenario], Callable] | None = None
+    # where a default departs from the paper: {parameter or run key: (the paper's value, why ours differs)};
+    # the report's "Where our defaults differ from the paper" lists them (the core's repair settings,
+    # shared by every scenario, come from config.paper_settings() and are not repeated here)
+    paper_departures: Mapping[str, tuple[Any, str]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):

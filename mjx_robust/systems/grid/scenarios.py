@@ -222,5 +222,13 @@ SCENARIOS = [
         validate=_validate,
         smoke=SMOKE,
         signature=_signature,
+        paper_departures={
+            "step_size_design": (1e-6, "at 1e-6 the design chains accept 0.1-0.3 % of moves and do not move (benchmarks/grid/README.md)"),
+            "step_size_failure": (1e-2, "at 1e-2 MALA's failure chains accepted 3-4 % of moves (2 seeds); the reference code's 1e-3"),
+            "failure_aggregate": (
+                "min",
+                "with the mean over designs as a failure's score seed 0 converged; with the paper's min it did not",
+            ),
+        },
     ),
 ]

@@ -166,6 +166,18 @@ SCENARIOS = [
         },
         record=_record,
         validate=_validate,
+        paper_departures={
+            "objects.radius": (
+                (0.1, 0.25),
+                "U(0.1, 0.25) m gives squat drums that never tipped in the full-contact scene (0 of 3,000 CPU episodes); "
+                "with U(0.05, 0.15) prior designs tip 6-11 % of the objects",
+            ),
+            "step_size_failure": (
+                1e-2,
+                "the objects' parameters are SI values with ranges of 0.1-0.9 (h: 0.1 m): at 1e-2 MALA accepts 0.4 % of "
+                "prior-only moves, at 1e-4 76 %",
+            ),
+        },
         smoke={
             # MALA, the paper's method: on CPU the episode is one host call (scene.physics_call),
             # compiled once per process and shared with the contract test's cost-and-gradient

@@ -58,6 +58,17 @@ RUN = {
     "grad_clip": 10.0,
 }
 
+#: defaults that depart from the paper: {name: {key: (the paper's value, why)}}
+_ARENA = (
+    "the paper's 3.2 x 2.0 m arena leaves a random seeker plan almost perfect (some hider escapes in 1.25 % "
+    "of random plan pairs for 6v10, 0.15 % for 12v20: nothing to repair); in the authors' launch settings' arena "
+    "26 % / 38 % (benchmarks/search/escape_rates.json)"
+)
+DEPARTURES = {
+    "search-6v10": {"width": (3.2, _ARENA), "height": (2.0, _ARENA)},
+    "search-12v20": {"width": (3.2, _ARENA), "height": (2.0, _ARENA)},
+}
+
 SMOKE = {
     "duration": 2.0,  # 20 steps
     "rounds": 3,
@@ -124,6 +135,7 @@ def _spec(name: str, **params) -> ScenarioSpec:
         record=_record,
         smoke=dict(SMOKE),
         signature=_signature,
+        paper_departures=DEPARTURES.get(name, {}),
     )
 
 
