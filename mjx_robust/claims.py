@@ -289,6 +289,11 @@ def tail_error(r) -> float | None:
     return abs(pred - q) / scale
 
 
+def _config(r) -> Mapping[str, Any]:
+    cfg = r.summary.get("config")
+    return cfg if isinstance(cfg, Mapping) else {}
+
+
 def _p_worse(r) -> float | None:
     return None if not r.stress or r.stress.get("p_worse_than_predicted") is None else float(r.stress["p_worse_than_predicted"])
 
@@ -594,17 +599,19 @@ def _hardware(records) -> Verdict:
     h = HARDWARE
     runs = {}
     for r in records:
-        cfg = r.summary.get("config", {})
+        cfg = _config(r)
         if r.scenario == h["scenario"] and r.method == "mala" and cfg.get("rounds") == h["rounds"] and cfg.get("substeps") == h["substeps"]:
             runs.setdefault(int(r.seed), r)
     esc, cov, es, cs = [], [], [], []
     for k, r in sorted(runs.items()):
         after = _failure_rate(r)
-        before = ((r.stress or {}).get("before_repair") or {}).get("failure_rate")
+        before_repair = (r.stress or {}).get("before_repair")
+        before = _num(before_repair.get("failure_rate")) if isinstance(before_repair, Mapping) and "failure_rate" in before_repair else None
         esc.append((_key(r), None if after is None or before is None else after < before))
         if after is not None and before is not None:
             es.append(f"s{k} {_g(before)} -> {_g(after)}")
-        c = getattr(r, "coverage", None) or {}
+        c = getattr(r, "coverage", None)
+        c = c if isinstance(c, Mapping) else {}
         a, b = c.get("initial_uncovered"), c.get("uncovered")
         cov.append((_key(r), None if a is None or b is None else b < a))
         if a is not None and b is not None:
@@ -613,7 +620,7 @@ def _hardware(records) -> Verdict:
         per_run(h["scenario"], "escape rate repaired < initial", esc, ", ".join(es)),
         per_run(h["scenario"], "uncovered area repaired < initial", cov, ", ".join(cs)),
     ]
-    walls = [(r.summary.get("main_wall_time_s"), r.device) for r in runs.values()]
+    walls = [(_num(r.summary["main_wall_time_s"]) if "main_wall_time_s" in r.summary else None, r.device) for r in runs.values()]
     info = (
         "planning time (the run's main loop) "
         + ", ".join(f"{_g(w)} s on {d}" for w, d in walls)
@@ -669,7 +676,7 @@ def _diverse(t: _Table) -> Verdict:
         "per scenario (all eight): the mean pairwise distance of MALA's final failure population (prior-standardised, "
         "summary 'failure_spread') is above GD's (rank-sum test over seeds); 'representative' is claim 1"
     )
-    spread = lambda r: _num(r.summary["failure_spread"]) if r.summary.get("failure_spread", "absent") != "absent" else None  # noqa: E731
+    spread = lambda r: None if r.summary.get("failure_spread") is None else _num(r.summary["failure_spread"])  # noqa: E731
     parts = [
         compare(s, "failure spread gd < mala", t.values(s, "gd", spread), t.values(s, "mala", spread), ("gd", "mala"))
         for s in PAPER_SCENARIOS
@@ -710,7 +717,7 @@ def settings_variant(record) -> str:
     of :func:`mjx_robust.config.paper_settings`, else the values where it departs from them."""
     from mjx_robust.config import paper_settings
 
-    cfg = record.summary.get("config", {}) or {}
+    cfg = _config(record)
     paper = paper_settings()
     missing = [k for k in paper if k not in cfg]
     if missing:

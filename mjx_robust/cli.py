@@ -275,6 +275,11 @@ def _cmd_report(args) -> int:
             raise MjxRobustError(f"--figure expects MATRIX:LABEL=PATH, got {item!r}")
         label, path = item.split("=", 1)
         figures[label] = path
+    if args.figures:
+        from mjx_robust.experiments import report_figures
+
+        base = os.path.dirname(os.path.abspath(args.out)) if args.out else os.getcwd()
+        figures.update(report_figures(records, args.figures, link_base=base))
     expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None
     reasons = read_json(args.missing) if args.missing else None
     text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)
@@ -421,6 +426,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_rp.add_argument("--out", default=None, help="markdown file (default: print)")
     p_rp.add_argument("--title", default="Results")
     p_rp.add_argument("--figure", action="append", metavar="MATRIX:LABEL=PATH", help="a figure to show under a matrix's table")
+    p_rp.add_argument(
+        "--figures",
+        default=None,
+        metavar="DIR",
+        help="draw each matrix's training curves and stress histograms (PNG) into DIR and link them",
+    )
     p_rp.add_argument("--claims", action="store_true", help="add the table of the paper's claims with verdicts")
     p_rp.add_argument(
         "--efficacy",

@@ -551,50 +551,57 @@ def _shown(v: Any) -> str:
 
 
 def departures_markdown(scenario_names: Sequence[str]) -> str:
-    """The section "Where our defaults differ from the paper" for these scenarios: each scenario's
-    ``paper_departures`` (its parameters and run keys) and, for every scenario, the core's repair
-    settings against :func:`mjx_robust.config.paper_settings` (with the scenario's own sample counts)."""
+    """The section "Where our defaults differ from the paper" for these scenarios: the core's repair
+    settings against :func:`mjx_robust.config.paper_settings` (one row per setting, shared by every
+    scenario; the scenarios' own sample counts in it), then each scenario's ``paper_departures``."""
     from mjx_robust import scenarios
     from mjx_robust.config import RunConfig, fields_of, paper_settings
+
+    paper = paper_settings()
+    specs, unknown = {}, []
+    for name in dict.fromkeys(scenario_names):
+        try:
+            specs[name] = scenarios.spec(name)
+        except Exception:  # noqa: BLE001 - an unregistered scenario (a plugin not imported): said so
+            unknown.append(name)
+    configs = {name: RunConfig().replace(**dict(sp.run)) for name, sp in specs.items()}
+
+    def values(key: str) -> str:
+        by: dict[str, list[str]] = {}
+        for name, c in configs.items():
+            by.setdefault(_shown(getattr(c, key)), []).append(name)
+        if len(by) == 1:
+            return next(iter(by)) + " (every scenario)"
+        return "; ".join(f"{v}: {', '.join(names)}" for v, names in by.items())
 
     lines = [
         "## Where our defaults differ from the paper",
         "",
-        "Generated from the scenario specs (`paper_departures`) and `config.paper_settings()`. The paper-exact "
-        "runs pass `--set` with the paper's values (the repair settings: "
-        + ", ".join(f"`{k}={v}`" for k, v in paper_settings().items())
-        + ").",
+        "Generated from `config.paper_settings()` and the scenario specs (`paper_departures`). The paper-exact runs "
+        "pass the paper's values with `--set` (the repair settings: " + ", ".join(f"`{k}={v}`" for k, v in paper.items()) + ").",
         "",
-        "| scenario | setting | ours | the paper's | why |",
-        "|---|---|---|---|---|",
+        "The repair (every scenario):",
+        "",
+        "| setting | ours | the paper's | why |",
+        "|---|---|---|---|",
     ]
-    paper = paper_settings()
-    for name in dict.fromkeys(scenario_names):
-        try:
-            sp = scenarios.spec(name)
-        except Exception:  # noqa: BLE001 - an unregistered scenario (a plugin not imported): said so
-            lines.append(f"| {name} | - | - | - | not a registered scenario here: its defaults are not known |")
-            continue
+    for key, paper_value in paper.items():
+        if any(getattr(c, key) != paper_value for c in configs.values()):
+            lines.append(f"| `{key}` | {values(key)} | {_shown(paper_value)} | {_CORE_REASONS.get(key, 'a toolkit default')} |")
+    for key, (needs, counterpart) in _CORE_EXTRAS.items():
+        if any(getattr(c, needs) != paper[needs] for c in configs.values()):
+            lines.append(f"| `{key}` | {values(key)} | {counterpart} | used by `{needs}={getattr(RunConfig(), needs)}` |")
+    lines += ["", "Each scenario:", "", "| scenario | setting | ours | the paper's | why |", "|---|---|---|---|---|"]
+    for name, sp in specs.items():
         leaves = fields_of(sp.params)
-        config = RunConfig().replace(**dict(sp.run))
         for key, (paper_value, why) in sp.paper_departures.items():
             if key in RunConfig.field_names():
-                ours = getattr(config, key)
+                ours = getattr(configs[name], key)
             else:
                 hits = [k for k in leaves if k == key or k.endswith("." + key)]
                 ours = leaves[hits[0]][1] if hits else "?"
             lines.append(f"| {name} | `{key}` | {_shown(ours)} | {_shown(paper_value)} | {why} |")
-        for key, paper_value in paper.items():
-            ours = getattr(config, key)
-            if ours != paper_value:
-                lines.append(
-                    f"| {name} | `{key}` | {_shown(ours)} | {_shown(paper_value)} | {_CORE_REASONS.get(key, 'a toolkit default')} |"
-                )
-        for key, (needs, counterpart) in _CORE_EXTRAS.items():
-            if getattr(config, needs) != paper[needs]:
-                lines.append(
-                    f"| {name} | `{key}` | {_shown(getattr(config, key))} | {counterpart} | used by `{needs}={getattr(config, needs)}` |"
-                )
+    lines += [f"| {name} | - | - | - | not a registered scenario here: its defaults are not known |" for name in unknown]
     return "\n".join(lines) + "\n"
 
 
@@ -609,15 +616,19 @@ def add_coverage(records: Sequence[RunRecord], scenario: str = "search-3v5") -> 
         rf = RunFolder(r.folder)
         if not rf.populations.exists():
             continue
-        pops = rf.read_populations()
-        if "design/0" not in pops or "initial_design/0" not in pops:
-            continue
-        env = env_from_params(r.summary.get("params", {}))
-        r.coverage = {
-            "initial_uncovered": uncovered_fraction(env, pops["initial_design/0"]),
-            "uncovered": uncovered_fraction(env, pops["design/0"]),
-            "grid_spacing_m": 0.05,
-        }
+        try:
+            pops = rf.read_populations()
+            if "design/0" not in pops or "initial_design/0" not in pops:
+                continue
+            params = r.summary.get("params")
+            env = env_from_params(params if isinstance(params, Mapping) else {})
+            r.coverage = {
+                "initial_uncovered": uncovered_fraction(env, pops["initial_design/0"]),
+                "uncovered": uncovered_fraction(env, pops["design/0"]),
+                "grid_spacing_m": 0.05,
+            }
+        except (RunDirError, ConfigError, TypeError, ValueError) as exc:  # the claim's area part stays untested; say why
+            r.coverage = {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def report_figures(records: Sequence[RunRecord], out_dir: str | os.PathLike, link_base: str | os.PathLike | None = None) -> dict[str, str]:
@@ -756,7 +767,8 @@ def plot_curves(
 
 
 def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Path:
-    """Stress-test cost histograms of the initial and the repaired design, per run of each matrix (PNG)."""
+    """Stress-test cost histograms of the initial design (one per seed) and the repaired design, per run of
+    each matrix, with each run's predicted worst cost as a dashed line (PNG)."""
     check_figure_path(out, "--histograms")
     groups = {k: [r for r in g if r.stress and "histogram" in r.stress] for k, g in _groups(records).items()}
     groups = {k: g for k, g in groups.items() if g}
@@ -764,14 +776,15 @@ def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Pat
         raise RunDirError("no stress test with a histogram among these runs (run `mjx-robust stress-test` first)")
     fig, axes = _panels(len(groups))
     for ax, (name, group) in zip(axes[0], groups.items()):
-        shown_before = False
+        before_seeds: set[int] = set()
         for r in group:
             h = r.stress["histogram"]
             edges = np.asarray(h["edges"], dtype=float)
             centres = 0.5 * (edges[1:] + edges[:-1])
-            if "before" in h and not shown_before:  # the initial design is the same for every method of a seed
-                ax.step(centres, np.asarray(h["before"]) / max(1, sum(h["before"])), where="mid", color="black", label="initial design")
-                shown_before = True
+            if "before" in h and r.seed not in before_seeds:  # the initial design is the same for every method of a seed
+                label = "initial design" if not before_seeds else None
+                ax.step(centres, np.asarray(h["before"]) / max(1, sum(h["before"])), where="mid", color="black", alpha=0.6, label=label)
+                before_seeds.add(r.seed)
             ax.step(
                 centres,
                 np.asarray(h["after"]) / max(1, sum(h["after"])),
@@ -780,12 +793,15 @@ def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Pat
                 alpha=0.7,
                 label=f"{r.method} s{r.seed}",
             )
+            pred = (r.stress.get("predicted") or {}).get("max")  # the paper's red: the cost on the predicted failures
+            if isinstance(pred, (int, float)) and math.isfinite(pred):
+                ax.axvline(pred, color=COLOURS.get(r.method), linestyle="--", linewidth=0.8, alpha=0.8)
         level = group[0].stress.get("failure_level")
         if level is not None:
             ax.axvline(level, color="red", linestyle=":", label="failure level")
         ax.set_yscale("log")
         ax.set_title(name)
-        ax.set_xlabel("cost J on prior samples")
+        ax.set_xlabel("cost J on prior samples (dashed: each run's predicted worst)")
         ax.set_ylabel("fraction")
         ax.legend(fontsize=6, ncol=2)
     return _save(fig, out)

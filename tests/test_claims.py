@@ -319,3 +319,8 @@ def test_settings_variants_get_a_table_each():
     assert {v.number: v.verdict for v in by[settings_variant(toolkit[0])]}[11] == "refuted"
     text = markdown_report(paper + toolkit, claims=True)
     assert "### Claims: paper settings" in text and "### Claims: toolkit settings" in text
+    # the defaults that depart from the paper, from the specs and config.paper_settings()
+    assert "## Where our defaults differ from the paper" in text
+    assert "| search-6v10 | `width` | `6.4` | `3.2` |" in text and "| grid-57 | `step_size_design` | `1e-07` | `1e-06` |" in text
+    assert "| push-franka | `objects.radius` | `(0.05, 0.15)` | `(0.1, 0.25)` |" in text
+    assert "| `repair_objective` | `robust` (every scenario) | `paper` |" in text

@@ -224,10 +224,13 @@ SCENARIOS = [
         signature=_signature,
         paper_departures={
             "step_size_design": (1e-6, "at 1e-6 the design chains accept 0.1-0.3 % of moves and do not move (benchmarks/grid/README.md)"),
-            "step_size_failure": (1e-2, "at 1e-2 MALA's failure chains accepted 3-4 % of moves (2 seeds); the reference code's 1e-3"),
+            "step_size_failure": (
+                1e-2,
+                "the paper's table gives 1e-2 (REFERENCE.md: 1e-2 or 1e-3); at 1e-2 MALA's failure chains accepted 3-4 % of moves (2 seeds)",
+            ),
             "failure_aggregate": (
                 "min",
-                "with the mean over designs as a failure's score seed 0 converged; with the paper's min it did not",
+                "with the mean over designs as a failure's score (and tau_x 1e-7) seed 0 converged (benchmarks/grid/README.md)",
             ),
         },
     ),

@@ -177,6 +177,11 @@ SCENARIOS = [
                 "the objects' parameters are SI values with ranges of 0.1-0.9 (h: 0.1 m): at 1e-2 MALA accepts 0.4 % of "
                 "prior-only moves, at 1e-4 76 %",
             ),
+            "stress_samples": (
+                100_000,
+                "each sample is a full-contact MJX episode where the paper's check was closed-form; `--set "
+                "stress_samples=100000` is the paper's size",
+            ),
         },
         smoke={
             # MALA, the paper's method: on CPU the episode is one host call (scene.physics_call),
