@@ -300,7 +300,11 @@ def _p_worse(r) -> float | None:
 
 def _last(r, key: str) -> float | None:
     h = r.history.get(key)
-    return None if h is None or len(h) == 0 else float(np.asarray(h)[-1])
+    try:
+        arr = np.asarray(h, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return float(arr[-1]) if h is not None and arr.ndim == 1 and arr.size else None
 
 
 def _failure_rate(r) -> float | None:
@@ -308,7 +312,9 @@ def _failure_rate(r) -> float | None:
 
 
 def _round_time(r) -> float | None:
-    w = np.asarray(r.history.get("wall_time", []), dtype=float)
+    if _last(r, "wall_time") is None:
+        return None
+    w = np.asarray(r.history["wall_time"], dtype=float)
     return float(np.median(w[1:])) if len(w) > 1 else None  # round 1 holds the compilation
 
 
@@ -330,19 +336,18 @@ def _target(t: _Table, s: str) -> float | None:
 
 
 def _rounds(r, target: float) -> float | None:
-    curve = r.history.get("test_cost_mean")
-    if curve is None or len(curve) == 0:
+    if _last(r, "test_cost_mean") is None:
         return None
+    curve = np.asarray(r.history["test_cost_mean"], dtype=float)
     k = rounds_to_reach(curve, target)
     return float(len(curve) + 1 if k is None else k)  # not reached: one past the last round
 
 
 def _time_to(r, target: float) -> float | None:
-    k, w = _rounds(r, target), np.asarray(r.history.get("wall_time", []), dtype=float)
-    per = _round_time(r)
+    k, per = _rounds(r, target), _round_time(r)
     if k is None or per is None:
         return None
-    w = w.copy()
+    w = np.array(r.history["wall_time"], dtype=float)
     w[0] = per  # not the compilation
     return float(np.sum(w[: int(k)])) + (per if k > len(w) else 0.0)
 

@@ -278,6 +278,9 @@ def _cmd_report(args) -> int:
     if args.figures:
         from mjx_robust.experiments import report_figures
 
+        if os.path.exists(args.figures) and not os.path.isdir(args.figures):
+            raise MjxRobustError(f"--figures {args.figures}: not a folder")
+
         base = os.path.dirname(os.path.abspath(args.out)) if args.out else os.getcwd()
         figures.update(report_figures(records, args.figures, link_base=base))
     expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None

@@ -699,6 +699,8 @@ def markdown_report(
         for label, path in (figures or {}).items():
             if label.startswith(name + ":"):
                 lines += [f"![{label}]({path})", ""]
+        if figures and any(r.stress for r in group) and not any(r.stress and "histogram" in r.stress for r in group):
+            lines += ["No histogram in these stress tests (written before histograms were kept): only the numbers above.", ""]
         lines += ["Runs:", ""] + [f"- `{r.folder}`" for r in group] + [""]
     return "\n".join(lines)
 

@@ -141,6 +141,12 @@ def verdicts(records) -> dict[int, str]:
     return {v.number: v.verdict for v in check_claims(records)}
 
 
+def refuted(records, number: int) -> set[tuple[str, str]]:
+    """(where, condition) of the refuted parts of a claim: which condition turned it."""
+    v = {x.number: x for x in check_claims(records)}[number]
+    return {(p.where, p.condition) for p in v.parts if p.verdict == "refuted"}
+
+
 def when(scenario=None, method=None, **values):
     """A ``change`` that sets ``values`` on the runs of ``scenario`` (None: all) and ``method``."""
 
@@ -194,30 +200,30 @@ def test_claim1_infinite_or_overshooting_prediction_does_not_win():
 
 
 def test_claim2_each_condition():
-    assert verdicts(world(when("grid-57", "gd", pred_rate=0.3)))[2] == "refuted"  # GD does see failures left
-    assert verdicts(world(when("formation-5", "dr", failure_rate=0.0)))[2] == "refuted"  # no tail at all
+    assert refuted(world(when("grid-57", "gd", pred_rate=0.3)), 2) == {("grid-57", "gd: predicted failure rate 0")}  # GD sees failures left
+    assert refuted(world(when("formation-5", "dr", failure_rate=0.0)), 2) == {("formation-5", "dr: stress failure rate > 0")}  # no tail
 
 
 def test_claim3_each_condition():
     assert verdicts(world(when("search-12v20", "gd", pred=1.0)))[3] == "refuted"  # GD's predictions no better than DR's
     recs = world(when("search-6v10", "dr", pred=15.0))  # DR overshoots: its predictions reach the tail
-    assert verdicts(recs)[3] == "refuted" and verdicts(recs)[1] == "reproduced"
+    assert refuted(recs, 3) == {("search-6v10", "dr: predicted worst < observed 99.9 %")} and verdicts(recs)[1] == "reproduced"
 
 
 def test_claim4_each_condition():
     # (a) MALA needs more rounds than RMH (formation-5) while still faster in wall time
-    assert verdicts(world(when("formation-5", "mala", reach=16, wall=0.5)))[4] == "refuted"
+    assert refuted(world(when("formation-5", "mala", reach=16, wall=0.5)), 4) == {("formation-5", "rounds to reach 1: mala < rmh")}
     # (b) a MALA round costs 3.5x RMH's (formation-10), every other condition still holding
-    assert verdicts(world(when("formation-10", "mala", wall=3.5)))[4] == "refuted"
+    assert refuted(world(when("formation-10", "mala", wall=3.5)), 4) == {("formation-10", "round time mala <= 3x rmh")}
     # (c) fewer rounds but not compensating: 9 rounds of 3x against 10 of 1x
-    assert verdicts(world(when("formation-5", "mala", reach=9, wall=3.0)))[4] == "refuted"
+    assert refuted(world(when("formation-5", "mala", reach=9, wall=3.0)), 4) == {("formation-5", "time to target mala < rmh (s)")}
 
     # (d) the advantage shrinks with dimension
     def shrink(s, m, k, p):
         if s.startswith("grid"):
             p.update({"reach": 19 if s == "grid-14" else 14} if m == "rmh" else {"wall": 1.5} if m == "mala" else {})
 
-    assert verdicts(world(shrink))[4] == "refuted"
+    assert refuted(world(shrink), 4) == {("grid", "RMH/MALA rounds grid-14 < grid-57")}
 
     # MALA 13x slower per round with a shrinking speed-up: the old rule passed it
     def slow_mala(s, m, k, p):
@@ -231,11 +237,14 @@ def test_claim4_each_condition():
 
 
 def test_claim5_per_environment():
-    assert verdicts(world(when("search-6v10", "mala", mean=-2.0)))[5] == "refuted"  # worse than GD in search
+    assert refuted(world(when("search-6v10", "mala", mean=-2.0)), 5) == {("search-6v10", "mean cost mala < gd")}  # worse than GD
     assert verdicts(world(when("search-12v20", "dr", mean=0.0)))[5] == "refuted"  # MALA beats DR in search
     assert verdicts(world(when("formation-10", "dr", mean=0.5)))[5] == "refuted"  # DR better in formation
     assert verdicts(world(when("grid-14", "mala", failure_rate=0.2)))[5] == "refuted"  # less robust in grid
-    assert verdicts(world(when("grid-57", "mala", q99=9.0)))[5] == "refuted"  # heavier tail in grid
+    assert refuted(world(when("grid-57", "mala", q99=9.0)), 5) == {
+        ("grid-57", "q99 mala < gd"),
+        ("grid-57", "q99 mala < dr"),
+    }  # heavier tail
 
 
 def test_claim6_and_claim7():
@@ -248,7 +257,7 @@ def test_claim6_and_claim7():
 
 def test_claim8_and_claim9():
     assert verdicts(world(when("push-franka", "mala", tip_after=0.2)))[8] == "refuted"
-    assert verdicts(world(when("search-3v5", "mala", failure_rate=0.3)))[9] == "refuted"  # more escapes after repair
+    assert refuted(world(when("search-3v5", "mala", failure_rate=0.3)), 9) == {("search-3v5", "escape rate repaired < initial")}
     assert verdicts(world(when("search-3v5", "mala", coverage={"initial_uncovered": 0.3, "uncovered": 0.4})))[9] == "refuted"
     no_area = world(when("search-3v5", "mala", coverage=None))
     assert verdicts(no_area)[9] == "inconclusive"  # the escape rate alone does not settle it
