@@ -589,7 +589,7 @@ def departures_markdown(scenario_names: Sequence[str]) -> str:
         if any(getattr(c, key) != paper_value for c in configs.values()):
             lines.append(f"| `{key}` | {values(key)} | {_shown(paper_value)} | {_CORE_REASONS.get(key, 'a toolkit default')} |")
     for key, (needs, counterpart) in _CORE_EXTRAS.items():
-        if any(getattr(c, needs) != paper[needs] for c in configs.values()):
+        if key not in paper and needs in paper and any(getattr(c, needs) != paper[needs] for c in configs.values()):
             lines.append(f"| `{key}` | {values(key)} | {counterpart} | used by `{needs}={getattr(RunConfig(), needs)}` |")
     lines += ["", "Each scenario:", "", "| scenario | setting | ours | the paper's | why |", "|---|---|---|---|---|"]
     for name, sp in specs.items():
