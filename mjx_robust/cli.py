@@ -280,12 +280,14 @@ def _cmd_report(args) -> int:
             raise MjxRobustError(f"--figure expects MATRIX:LABEL=PATH, got {item!r}")
         label, path = item.split("=", 1)
         figures[label] = path
-    if args.plots:  # linked from the report's folder (relative paths), or from here when it prints
-        from mjx_robust.experiments import plot_matrices
+    if args.plots:  # drawn into FOLDER, linked from the report's folder (relative paths), or from here when it prints
+        from mjx_robust.experiments import report_figures
 
+        if os.path.exists(args.plots) and not os.path.isdir(args.plots):
+            raise MjxRobustError(f"--plots {args.plots}: not a folder")
         base = os.path.dirname(os.path.abspath(args.out)) if args.out else os.getcwd()
-        for label, path in plot_matrices(records, args.plots).items():
-            figures.setdefault(label, os.path.relpath(os.path.abspath(path), base))
+        for label, path in report_figures(records, args.plots, link_base=base).items():
+            figures.setdefault(label, path)
     expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None
     reasons = read_json(args.missing) if args.missing else None
     text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)

@@ -44,7 +44,9 @@ __all__ = [
     "markdown_report",
     "plot_curves",
     "plot_histograms",
-    "plot_matrices",
+    "report_figures",
+    "departures_markdown",
+    "add_coverage",
     "reproduce",
     "expected_runs",
 ]
@@ -281,6 +283,9 @@ class RunRecord:
     stress: dict[str, Any] | None
     validation: dict[str, Any] | None
     estimate: dict[str, Any] | None
+    #: a search plan's uncovered arena, initial and repaired (``{"initial_uncovered", "uncovered"}``),
+    #: filled by :func:`add_coverage` for the claims; None until then
+    coverage: dict[str, Any] | None = None
 
     @property
     def device(self) -> str:
@@ -505,10 +510,16 @@ def markdown_table(records: Sequence[RunRecord], title: str | None = None) -> st
 
 
 def _groups(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
-    """Records by matrix (the folder holding the method-seed folders), in order."""
+    """Records by matrix (the folder holding the method-seed folders), in order; two matrices of one
+    name in different places (``a/grid-14``, ``b/grid-14``) are told apart by their parent's name."""
+    parents: dict[str, set[Path]] = {}
+    for r in records:
+        parents.setdefault(r.folder.parent.name, set()).add(r.folder.parent)
     out: dict[str, list[RunRecord]] = {}
     for r in records:
-        out.setdefault(r.folder.parent.name, []).append(r)
+        name = r.folder.parent.name
+        key = name if len(parents[name]) == 1 else f"{r.folder.parent.parent.name}/{name}"
+        out.setdefault(key, []).append(r)
     return out
 
 
@@ -517,6 +528,125 @@ def expected_runs(
 ) -> list[tuple[str, str, int]]:
     """The (scenario, method, seed) a complete experiment has."""
     return [(s, m, k) for s in scenarios for m in methods for k in seeds]
+
+
+#: why the toolkit's repair settings depart from the paper's Algorithm 1 (config.paper_settings() restores it)
+_CORE_REASONS = {
+    "repair_objective": "the paper's repair target (mean cost over the predicted failures) lets a design trade "
+    "a few predicted failures for an average-case gain; robust adds fresh prior samples and a failure-rate term",
+    "select": "the paper returns the final chain with the best tempered posterior; validation returns the best "
+    "design on held-out prior samples, never worse than the initial one",
+    "adapt_step_size": "the paper keeps tau fixed; the design chains adapt it toward the target acceptance",
+    "quench_monotone": "the paper takes every quench / gradient step; monotone keeps a step only if it does not lower the log-density",
+}
+#: settings that exist only with a toolkit setting (no paper value): {key: (needed when, the paper's counterpart)}
+_CORE_EXTRAS = {
+    "repair_prior_samples": ("repair_objective", "none: the paper repairs against the predicted failures only"),
+    "validation_samples": ("select", "none: the paper has no held-out validation set"),
+}
+
+
+def _shown(v: Any) -> str:
+    return f"`{v}`" if not isinstance(v, float) else f"`{v:g}`"
+
+
+def departures_markdown(scenario_names: Sequence[str]) -> str:
+    """The section "Where our defaults differ from the paper" for these scenarios: the core's repair
+    settings against :func:`mjx_robust.config.paper_settings` (one row per setting, shared by every
+    scenario; the scenarios' own sample counts in it), then each scenario's ``paper_departures``."""
+    from mjx_robust import scenarios
+    from mjx_robust.config import RunConfig, fields_of, paper_settings
+
+    paper = paper_settings()
+    specs, unknown = {}, []
+    for name in dict.fromkeys(scenario_names):
+        try:
+            specs[name] = scenarios.spec(name)
+        except Exception:  # noqa: BLE001 - an unregistered scenario (a plugin not imported): said so
+            unknown.append(name)
+    configs = {name: RunConfig().replace(**dict(sp.run)) for name, sp in specs.items()}
+
+    def values(key: str) -> str:
+        by: dict[str, list[str]] = {}
+        for name, c in configs.items():
+            by.setdefault(_shown(getattr(c, key)), []).append(name)
+        if len(by) == 1:
+            return next(iter(by)) + " (every scenario)"
+        return "; ".join(f"{v}: {', '.join(names)}" for v, names in by.items())
+
+    lines = [
+        "## Where our defaults differ from the paper",
+        "",
+        "Generated from `config.paper_settings()` and the scenario specs (`paper_departures`). The paper-exact runs "
+        "pass the paper's values with `--set` (the repair settings: " + ", ".join(f"`{k}={v}`" for k, v in paper.items()) + ").",
+        "",
+        "The repair (every scenario):",
+        "",
+        "| setting | ours | the paper's | why |",
+        "|---|---|---|---|",
+    ]
+    for key, paper_value in paper.items():
+        if any(getattr(c, key) != paper_value for c in configs.values()):
+            lines.append(f"| `{key}` | {values(key)} | {_shown(paper_value)} | {_CORE_REASONS.get(key, 'a toolkit default')} |")
+    for key, (needs, counterpart) in _CORE_EXTRAS.items():
+        if key not in paper and needs in paper and any(getattr(c, needs) != paper[needs] for c in configs.values()):
+            lines.append(f"| `{key}` | {values(key)} | {counterpart} | used by `{needs}={getattr(RunConfig(), needs)}` |")
+    lines += ["", "Each scenario:", "", "| scenario | setting | ours | the paper's | why |", "|---|---|---|---|---|"]
+    for name, sp in specs.items():
+        leaves = fields_of(sp.params)
+        for key, (paper_value, why) in sp.paper_departures.items():
+            if key in RunConfig.field_names():
+                ours = getattr(configs[name], key)
+            else:
+                hits = [k for k in leaves if k == key or k.endswith("." + key)]
+                ours = leaves[hits[0]][1] if hits else "?"
+            lines.append(f"| {name} | `{key}` | {_shown(ours)} | {_shown(paper_value)} | {why} |")
+    lines += [f"| {name} | - | - | - | not a registered scenario here: its defaults are not known |" for name in unknown]
+    return "\n".join(lines) + "\n"
+
+
+def add_coverage(records: Sequence[RunRecord], scenario: str = "search-3v5") -> None:
+    """Fill ``coverage`` of the search runs of ``scenario`` that have a populations file: the fraction of the
+    arena no seeker comes within sensing range of, for the run's initial and its repaired design."""
+    from mjx_robust.systems.search.coverage import env_from_params, uncovered_fraction
+
+    for r in records:
+        if r.scenario != scenario or r.coverage is not None:
+            continue
+        rf = RunFolder(r.folder)
+        if not rf.populations.exists():
+            continue
+        try:
+            pops = rf.read_populations()
+            if "design/0" not in pops or "initial_design/0" not in pops:
+                continue
+            params = r.summary.get("params")
+            env = env_from_params(params if isinstance(params, Mapping) else {})
+            r.coverage = {
+                "initial_uncovered": uncovered_fraction(env, pops["initial_design/0"]),
+                "uncovered": uncovered_fraction(env, pops["design/0"]),
+                "grid_spacing_m": 0.05,
+            }
+        except (RunDirError, ConfigError, TypeError, ValueError) as exc:  # the claim's area part stays untested; say why
+            r.coverage = {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def report_figures(records: Sequence[RunRecord], out_dir: str | os.PathLike, link_base: str | os.PathLike | None = None) -> dict[str, str]:
+    """The training curves and the stress histograms of each matrix as PNGs in ``out_dir``; returns
+    ``{MATRIX:curves|histograms: path}`` (paths relative to ``link_base``, e.g. the report's folder)."""
+    out_dir = Path(out_dir)
+    base = Path(link_base) if link_base is not None else None
+    figures = {}
+    for group, recs in _groups(records).items():
+        stem = group.replace("/", "_")
+        made = {}
+        if any("test_cost_mean" in r.history for r in recs):
+            made["curves"] = plot_curves(recs, out_dir / f"{stem}_curves.png")
+        if any(r.stress and "histogram" in r.stress for r in recs):
+            made["histograms"] = plot_histograms(recs, out_dir / f"{stem}_histograms.png")
+        for label, path in made.items():
+            figures[f"{group}:{label}"] = str(os.path.relpath(path, base) if base is not None else path)
+    return figures
 
 
 def markdown_report(
@@ -528,13 +658,25 @@ def markdown_report(
     expected: Sequence[tuple[str, str, int]] | None = None,
     missing_reasons: Mapping[str, str] | None = None,
 ) -> str:
-    """A report: the claims table (optional), which expected runs are missing and why, then one
-    section per matrix with its table, its figures and the runs it used."""
+    """A report: the claims tables (optional; one per settings variant, then where the defaults differ
+    from the paper), which expected runs are missing and why, then one section per matrix with its
+    table, its figures and the runs it used."""
     lines = [f"# {title}", "", "Generated by `mjx-robust report` from the run folders listed under each table.", ""]
     if claims:
-        from mjx_robust.claims import check_claims, markdown_claims
+        from mjx_robust.claims import claims_by_variant, markdown_claims, settings_variant
 
-        lines += ["## The paper's claims", "", markdown_claims(check_claims(records))]
+        add_coverage(records)
+        lines += [
+            "## The paper's claims",
+            "",
+            "Each claim is judged on the runs of one settings variant at a time (the runs' recorded repair settings "
+            "against `config.paper_settings()`), so the default matrix and the paper-exact matrix each get a table.",
+            "",
+        ]
+        for label, verdicts in claims_by_variant(records).items():
+            n = sum(settings_variant(r) == label for r in records)
+            lines += [f"### Claims: {label}", "", f"{n} runs.", "", markdown_claims(verdicts, heading_level=4)]
+        lines.append(departures_markdown([r.scenario for r in records]))
     if expected is not None:
         have = {(r.scenario, r.method, r.seed) for r in records}
         missing = [e for e in expected if e not in have]
@@ -557,6 +699,8 @@ def markdown_report(
         for label, path in (figures or {}).items():
             if label.startswith(name + ":"):
                 lines += [f"![{label}]({path})", ""]
+        if figures and any(r.stress for r in group) and not any(r.stress and "histogram" in r.stress for r in group):
+            lines += ["No histogram in these stress tests (written before histograms were kept): only the numbers above.", ""]
         lines += ["Runs:", ""] + [f"- `{r.folder}`" for r in group] + [""]
     return "\n".join(lines)
 
@@ -625,7 +769,8 @@ def plot_curves(
 
 
 def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Path:
-    """Stress-test cost histograms of the initial and the repaired design, per run of each matrix (PNG)."""
+    """Stress-test cost histograms of the initial design (one per seed) and the repaired design, per run of
+    each matrix, with each run's predicted worst cost as a dashed line (PNG)."""
     check_figure_path(out, "--histograms")
     groups = {k: [r for r in g if r.stress and "histogram" in r.stress] for k, g in _groups(records).items()}
     groups = {k: g for k, g in groups.items() if g}
@@ -633,14 +778,15 @@ def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Pat
         raise RunDirError("no stress test with a histogram among these runs (run `mjx-robust stress-test` first)")
     fig, axes = _panels(len(groups))
     for ax, (name, group) in zip(axes[0], groups.items()):
-        shown_before = False
+        before_seeds: set[int] = set()
         for r in group:
             h = r.stress["histogram"]
             edges = np.asarray(h["edges"], dtype=float)
             centres = 0.5 * (edges[1:] + edges[:-1])
-            if "before" in h and not shown_before:  # the initial design is the same for every method of a seed
-                ax.step(centres, np.asarray(h["before"]) / max(1, sum(h["before"])), where="mid", color="black", label="initial design")
-                shown_before = True
+            if "before" in h and r.seed not in before_seeds:  # the initial design is the same for every method of a seed
+                label = "initial design" if not before_seeds else None
+                ax.step(centres, np.asarray(h["before"]) / max(1, sum(h["before"])), where="mid", color="black", alpha=0.6, label=label)
+                before_seeds.add(r.seed)
             ax.step(
                 centres,
                 np.asarray(h["after"]) / max(1, sum(h["after"])),
@@ -649,28 +795,18 @@ def plot_histograms(records: Sequence[RunRecord], out: str | os.PathLike) -> Pat
                 alpha=0.7,
                 label=f"{r.method} s{r.seed}",
             )
+            pred = (r.stress.get("predicted") or {}).get("max")  # the paper's red: the cost on the predicted failures
+            if isinstance(pred, (int, float)) and math.isfinite(pred):
+                ax.axvline(pred, color=COLOURS.get(r.method), linestyle="--", linewidth=0.8, alpha=0.8)
         level = group[0].stress.get("failure_level")
         if level is not None:
             ax.axvline(level, color="red", linestyle=":", label="failure level")
         ax.set_yscale("log")
         ax.set_title(name)
-        ax.set_xlabel("cost J on prior samples")
+        ax.set_xlabel("cost J on prior samples (dashed: each run's predicted worst)")
         ax.set_ylabel("fraction")
         ax.legend(fontsize=6, ncol=2)
     return _save(fig, out)
-
-
-def plot_matrices(records: Sequence[RunRecord], folder: str | os.PathLike) -> dict[str, Path]:
-    """Per matrix, its curves and (where its runs have stress tests) its histograms as
-    ``FOLDER/MATRIX_curves.png`` and ``FOLDER/MATRIX_histograms.png``; returns
-    ``{"MATRIX:curves": path, "MATRIX:histograms": path, ...}`` (the labels of ``markdown_report``'s figures)."""
-    folder = Path(folder)
-    figures = {}
-    for group, recs in _groups(records).items():
-        figures[f"{group}:curves"] = plot_curves(recs, folder / f"{group}_curves.png")
-        if any(r.stress and "histogram" in r.stress for r in recs):
-            figures[f"{group}:histograms"] = plot_histograms(recs, folder / f"{group}_histograms.png")
-    return figures
 
 
 def reproduce(
@@ -689,7 +825,7 @@ def reproduce(
     log: Log = print,
 ) -> Path:
     """``mjx-robust reproduce``: an experiment end to end: the matrix of each scenario
-    (:func:`run_matrix`), its stress tests, the curves and histograms (:func:`plot_matrices`)
+    (:func:`run_matrix`), its stress tests, the curves and histograms (:func:`report_figures`)
     and a markdown report in ``out`` (default ``RUNS/report``, ``RUNS/report-quick``); returns the report's path.
 
     ``stress_samples`` defaults to each scenario's own. ``quick`` runs each scenario at its
@@ -719,7 +855,7 @@ def reproduce(
             log=log,
         )
     records = collect([f for f in folders if RunFolder(f).is_finished()])
-    figures = {label: str(path.relative_to(out)) for label, path in plot_matrices(records, out).items()}
+    figures = report_figures(records, out, link_base=out)
     report = out / "REPORT.md"
     io.atomic_write_bytes(report, markdown_report(records, title=title, figures=figures).encode())
     log(f"wrote {report}")
