@@ -23,7 +23,8 @@
 # METHODS, SEEDS and STRESS are the library's (`mjx-robust defaults` prints them).
 # BATCH=1: one process per (scenario, method) with `matrix --batch` (the seeds of a method share one
 # compiled round), each under `timeout -s INT` at 85 % of DEADLINE so its checkpoints are packed;
-# MEMFRAC=0.03 (and MEMFRAC_<scenario>=...) caps each GPU process's share of the card.
+# MEMFRAC=0.03 (and MEMFRAC_<scenario>=...) caps each GPU process's share of the card. CPU_SCENARIOS
+# keep one single-threaded process per run unless CPU_BATCH=1.
 # VARIANT=paper: the paper's exact method (config.paper_settings()) in RUNS/SCENARIO-paper, plus
 # PAPER_SET_<scenario>="k=v k=v" for a scenario whose own defaults depart from the paper.
 set -uo pipefail
@@ -89,7 +90,7 @@ for s in $SCENARIOS $CPU_SCENARIOS; do
   else
     extra=("${EXTRA[@]}")
   fi
-  if [ "${BATCH:-0}" = 1 ]; then
+  if [ "${BATCH:-0}" = 1 ] && { [ $where = gpu ] || [ "${CPU_BATCH:-0}" = 1 ]; }; then
     f_var=MEMFRAC_$v
     for m in ${methods//,/ }; do
       if [ $where = cpu ]; then
