@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.config import STRESS_SAMPLES
 from mjx_robust.estimate.intervals import wilson_interval
 from mjx_robust.problem import Problem
 
@@ -100,7 +101,7 @@ def stress_test(
     design: Any,
     key: jax.Array,
     *,
-    n: int = 100_000,
+    n: int = STRESS_SAMPLES,
     batch: int = 10_000,
     predicted_failures: Any | None = None,
     baseline_design: Any | None = None,

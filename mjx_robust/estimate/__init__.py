@@ -92,6 +92,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from mjx_robust.config import ESTIMATE_BUDGET
 from mjx_robust.errors import ConfigError
 from mjx_robust.estimate.importance import ImportanceProposal, _is_setup, _is_summary, fit_proposal
 from mjx_robust.estimate.intervals import Z95, clopper_pearson_interval, lognormal_interval, wilson_interval
@@ -221,7 +222,7 @@ def estimate(
     design: PyTree,
     key: jax.Array,
     method: str = "smc",
-    budget: int = 100_000,
+    budget: int = ESTIMATE_BUDGET,
     *,
     predicted_failures: PyTree | None = None,
     sharding=None,
