@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=None)
     parser.add_argument("--tag", default="")
     args = parser.parse_args(argv)
-    run_dirs = dict(item.split("=", 1) for item in args.run or [])
+    run_dirs = parse_sets(args.run or [])
     meta = {
         "argv": list(argv if argv is not None else sys.argv[1:]),
         "mc": args.mc,
