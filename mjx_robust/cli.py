@@ -183,7 +183,7 @@ def _cmd_estimate(args) -> int:
     lo, hi = report["interval"]
     line = (
         f"{report['method']} estimate of P(failure): {report['p']:.4g} [{lo:.4g}, {hi:.4g}] "
-        f"({report['simulator_calls']} simulator calls, ESS {report['ess']:.4g}, {report['wall_time_s']:.1f} s)"
+        f"({report['simulator_calls']} simulator calls, ESS {_num(report['ess']):.4g}, {report['wall_time_s']:.1f} s)"
     )
     modes = report.get("modes") or report.get("predicted_modes")
     if modes:

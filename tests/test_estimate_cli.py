@@ -123,3 +123,14 @@ def test_scenario_signatures_label_what_they_say():
     grid = load("grid-14", line_failure_prob=0.3)
     y = grid.problem.failure_prior.sample(jax.random.key(2))
     assert np.array_equal(np.asarray(grid.spec.signature(grid)(None, y, None)), np.asarray(y < 0).astype(int))
+
+
+def test_the_summary_line_reads_a_non_finite_ess_written_as_null(monkeypatch, capsys):
+    """An estimate that reached no failure has an infinite ESS, which estimate.json holds as null
+    (the one JSON rule); the command's line reads it back as inf instead of failing to format it."""
+    import mjx_robust.runner
+
+    report = {"method": "smc", "p": 0.0, "interval": [0.0, 1e-4], "simulator_calls": 100, "ess": None, "wall_time_s": 0.1}
+    monkeypatch.setattr(mjx_robust.runner, "estimate_run", lambda *args, **kwargs: report)
+    assert main(["estimate", "some-run", "--method", "smc", "--no-modes", "--no-record"]) == 0
+    assert "ESS inf" in capsys.readouterr().out
