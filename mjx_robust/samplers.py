@@ -13,8 +13,8 @@ What comes from blackjax and what is ours:
 * RMH is blackjax's additive-step random walk with a Gaussian proposal of standard
   deviation ``sqrt(2 tau)`` (the paper's Algorithm 3).
 * MALA is blackjax's MALA kernel (Euler step of the overdamped Langevin diffusion
-  plus the asymmetric Metropolis-Hastings correction in log space) run on a
-  *sanitised* log-density (below).
+  plus the asymmetric Metropolis-Hastings correction in log space, written once here and
+  tested equal to blackjax's) run on a *sanitised* log-density (below).
 * pCN (preconditioned Crank-Nicolson, ``x' = sqrt(1 - b^2) x + b xi``) is ours: it leaves
   the standard normal ``N(0, I)`` invariant, so its Metropolis-Hastings ratio is the ratio of
   the target to that prior, and its acceptance does not fall with the dimension.
@@ -137,20 +137,19 @@ def _state_from(position: PyTree, logdensity_fn: LogDensity) -> SamplerState:
 def mala(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
     """Metropolis-adjusted Langevin: ``x' = x + tau g(x) + sqrt(2 tau) xi``, MH-corrected.
 
-    Uses blackjax's MALA kernel on the sanitised log-density.
+    blackjax's MALA kernel (its random draws, proposal and asymmetric correction in log space;
+    tested equal to it) on the sanitised log-density, made of the pieces :func:`langevin` and
+    :func:`metropolis_step` share.
     """
-    import blackjax  # imported here: importing blackjax starts JAX's backends (see sharding.initialize_distributed)
-
     target = sanitize(logdensity_fn, grad_clip)
-    kernel = blackjax.mala.build_kernel()
+    move = metropolis_step("mala", lambda position: (_state_from(position, target), None), step_size)
 
     def init(position: PyTree) -> SamplerState:
         return _state_from(position, target)
 
     def step(key: jax.Array, state: SamplerState) -> tuple[SamplerState, SamplerInfo]:
-        bj_state = blackjax.mcmc.mala.MALAState(*state)
-        new, info = kernel(key, bj_state, target, step_size)
-        return SamplerState(*new), SamplerInfo(info.acceptance_rate, info.is_accepted, global_norm(state.logdensity_grad))
+        new, _, info = move(key, state, None)
+        return new, info
 
     return Sampler(init, step)
 

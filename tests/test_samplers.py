@@ -335,9 +335,38 @@ def test_finite_logdensity_with_nan_gradient_keeps_mala_exact():
     assert abs(left - p) < Z * np.sqrt(p * (1 - p) / CHAINS)
 
 
-@pytest.mark.parametrize("noise,reference", [(True, samplers.mala), (False, samplers.gradient_step)])
-def test_langevin_kernel_equals_mala_and_gradient_step(noise, reference):
-    """The engine's one kernel with a traced noise flag takes exactly blackjax MALA's / the gradient step's steps."""
+def blackjax_mala(logdensity_fn, step_size, grad_clip=None):
+    """The reference: blackjax's own MALA kernel on the sanitised log-density."""
+    import blackjax
+
+    target = samplers.sanitize(logdensity_fn, grad_clip)
+    kernel = blackjax.mala.build_kernel()
+
+    def init(position):
+        value, grad = jax.value_and_grad(target)(position)
+        return samplers.SamplerState(position, value, grad)
+
+    def step(key, state):
+        new, info = kernel(key, blackjax.mcmc.mala.MALAState(*state), target, step_size)
+        return samplers.SamplerState(*new), samplers.SamplerInfo(
+            info.acceptance_rate, info.is_accepted, samplers.global_norm(state.logdensity_grad)
+        )
+
+    return samplers.Sampler(init, step)
+
+
+@pytest.mark.parametrize(
+    "make,reference",
+    [
+        (lambda ld: samplers.langevin(ld, 0.2, 1.0, noise=jnp.asarray(True)), blackjax_mala),
+        (lambda ld: samplers.mala(ld, 0.2, 1.0), blackjax_mala),
+        (lambda ld: samplers.langevin(ld, 0.2, 1.0, noise=jnp.asarray(False)), samplers.gradient_step),
+    ],
+    ids=["langevin-noise", "mala", "langevin-no-noise"],
+)
+def test_langevin_and_mala_equal_blackjax_mala_and_the_gradient_step(make, reference):
+    """The engine's one kernel with a traced noise flag, and ``mala``, take exactly blackjax MALA's /
+    the gradient step's steps."""
 
     def ld(p):  # a pytree position, a NaN region (x > 1.5) and clipping in play
         x = p["x"]
@@ -347,17 +376,17 @@ def test_langevin_kernel_equals_mala_and_gradient_step(noise, reference):
     init = {"x": jax.random.normal(jax.random.key(20), (64, 2)), "b": jax.random.normal(jax.random.key(21), (64, 3))}
     keys = jax.random.split(jax.random.key(22), 64)
 
-    def chains(make, flag):
+    def chains(make):
         def chain(x0, k):
-            sampler = make(flag)
+            sampler = make(ld)
             state = sampler.init(x0)
             state, info = jax.lax.scan(lambda s, kk: sampler.step(kk, s), state, jax.random.split(k, 30))
             return state.position, state.logdensity, info.acceptance_rate, info.is_accepted
 
         return jax.jit(jax.vmap(chain, in_axes=(0, 0)))(init, keys)
 
-    got = chains(lambda flag: samplers.langevin(ld, 0.2, 1.0, noise=flag), jnp.asarray(noise))
-    want = chains(lambda flag: reference(ld, 0.2, 1.0), None)
+    got = chains(make)
+    want = chains(lambda ld: reference(ld, 0.2, 1.0))
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_allclose(np.asarray(g, np.float64), np.asarray(w, np.float64), rtol=1e-5, atol=1e-6)
     assert 0.05 < float(np.mean(np.asarray(got[3]))) <= 1.0  # steps were taken (and, with noise, some refused)
