@@ -119,7 +119,13 @@ for s in $SCENARIOS $CPU_SCENARIOS; do
   pids+=($!)
   echo "[gpu_matrix] started matrix $s on the $where (pid $!)"
 done
+# the watchdog: whatever still runs at 90 % of DEADLINE (a stress test begun late, a compile) is
+# interrupted, then killed, so the packing below always happens within the call
+( sleep $(( DEADLINE * 90 / 100 - ($(date +%s) - t_start) )); for p in "${pids[@]}"; do pkill -INT -P "$p"; kill -INT "$p"; done 2>/dev/null
+  sleep 15; for p in "${pids[@]}"; do pkill -KILL -P "$p"; kill -KILL "$p"; done 2>/dev/null ) &
+watchdog=$!
 for p in "${pids[@]}"; do wait "$p"; done
+kill "$watchdog" 2>/dev/null
 echo "[gpu_matrix] matrices done after $(($(date +%s) - t_start)) s"
 
 # push-franka: replay finished runs on CPU MuJoCo with fresh objects, while time is left
@@ -150,4 +156,4 @@ done
 } > "$OUT/status.txt"
 cat "$WORK"/matrix_*.log > "$OUT/matrix_logs.txt" 2>/dev/null
 tar -czf "$OUT/runs.tar.gz" -C "$WORK" runs
-echo "[gpu_matrix] $(grep -c finished "$OUT/status.txt") runs finished; packed $(du -h "$OUT/runs.tar.gz" | cut -f1) in $(($(date +%s) - t_start)) s"
+echo "[gpu_matrix] $(grep -c " finished" "$OUT/status.txt") runs finished; packed $(du -h "$OUT/runs.tar.gz" | cut -f1) in $(($(date +%s) - t_start)) s"
