@@ -42,7 +42,7 @@ import numpy as np
 
 from mjx_robust import runfolder as io
 from mjx_robust import sharding
-from mjx_robust.engine import HISTORY_KEYS, Engine
+from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
 
@@ -183,9 +183,16 @@ def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, sce
     for i in todo:
         folder = run_folders[i]
         if folder.checkpoint.exists():
-            starts[i] = folder.read_checkpoint(
-                scenario.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds, **ident(seeds[i])
+            values, *rest = folder.read_checkpoint(
+                scenario.problem,
+                HISTORY_KEYS,
+                fields=EngineState._fields,
+                n_designs=cfg.n_designs,
+                n_failures=cfg.n_failures,
+                rounds=cfg.rounds,
+                **ident(seeds[i]),
             )
+            starts[i] = (engine.restore(values), *rest)
         else:
             starts[i] = (None, 0, {name: [] for name in HISTORY_KEYS}, 0.0)
     for i in todo:

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -304,6 +304,12 @@ class Engine:
         lowest = jnp.min(rates)
         index = jnp.argmin(jnp.where(rates == lowest, means, jnp.inf)).astype(jnp.int32)
         return index, jnp.stack([rates[index], means[index]]).astype(jnp.float32)
+
+    @staticmethod
+    def restore(values: Mapping[str, Any]) -> EngineState:
+        """The engine state from the host arrays a run folder's checkpoint holds
+        (:meth:`mjx_robust.runfolder.RunFolder.read_checkpoint`, one entry per field)."""
+        return EngineState(**{name: jax.tree.map(jnp.asarray, values[name]) for name in EngineState._fields})
 
     def place(self, state: EngineState) -> EngineState:
         """Put a state (host or device arrays) on this engine's devices: chains split, scalars replicated."""

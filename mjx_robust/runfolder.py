@@ -38,8 +38,10 @@ are kept in ``<name>/__paths__`` for people reading the file.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import fcntl
+import io
 import json
 import math
 import os
@@ -47,8 +49,9 @@ import signal
 import stat
 import tempfile
 import threading
+import zipfile
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +71,8 @@ __all__ = [
     "unflatten_tree",
     "jsonable",
     "state_arrays",
-    "load_state",
+    "state_values",
+    "Artifacts",
     "deferred_interrupt",
     "ensure_folder",
     "KNOWN_FILES",
@@ -286,8 +290,6 @@ def read_json(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def write_npz(path: str | os.PathLike, arrays: Mapping[str, Any], durable: bool = True) -> None:
-    import io
-
     with deferred_interrupt():  # Ctrl-C while serialising waits too: the file in hand is written
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
@@ -311,8 +313,6 @@ def max_npz_bytes() -> int:
 def _check_npz_size(fh, path: Path, limit: int) -> None:
     """Refuse an archive whose members inflate past ``limit`` bytes (the zip headers' sizes and
     each array's own header: both are read before anything is inflated)."""
-    import zipfile
-
     with zipfile.ZipFile(fh) as archive:
         total_zip = total_npy = 0
         for info in archive.infolist():
@@ -392,6 +392,23 @@ def unflatten_tree(arrays: Mapping[str, np.ndarray], name: str, like: Any, lead:
                 f"{where}stored {name}/{i} is {leaf.dtype}{list(leaf.shape)}, the scenario's priors give {np.dtype(ref.dtype)}{list(shape)}"
             )
     return jax.tree.unflatten(treedef, leaves)
+
+
+@dataclasses.dataclass(frozen=True)
+class Artifacts:
+    """What a recorder draws: the design and failures before and after repair.
+
+    ``*_failures`` have a leading axis (one entry per failure chain). ``before``
+    is the initial design with failures predicted for it alone; ``after`` is the
+    repaired design with the run's final failures. ``history`` is the per-round
+    history (see :data:`mjx_robust.engine.HISTORY_KEYS`).
+    """
+
+    initial_design: Any
+    before_failures: Any
+    design: Any
+    failures: Any
+    history: Mapping[str, Any]
 
 
 class RunFolder:
@@ -630,14 +647,16 @@ class RunFolder:
         problem: Any,
         history_keys,
         *,
+        fields: Sequence[str],
         n_designs: int | None = None,
         n_failures: int | None = None,
         rounds: int | None = None,
         identity: str | None = None,
-    ) -> tuple[Any, int, dict[str, list[float]], float]:
-        """``(state, next_round, history, elapsed)`` of the last checkpoint, checked against ``problem``'s
-        priors (and, when given, the population sizes, the number of rounds and the run's ``identity``:
-        a checkpoint of another run is refused)."""
+    ) -> tuple[dict[str, Any], int, dict[str, list[float]], float]:
+        """``(state values, next_round, history, elapsed)`` of the last checkpoint, checked against
+        ``problem``'s priors (and, when given, the population sizes, the number of rounds and the run's
+        ``identity``: a checkpoint of another run is refused). The state values are :func:`state_values`
+        of the engine state's ``fields``; :meth:`mjx_robust.engine.Engine.restore` builds the state."""
         ck = read_npz(self.checkpoint)
         if identity is not None:
             check_identity(ck, identity, self.checkpoint)
@@ -650,7 +669,7 @@ class RunFolder:
         start = int(ck["next_round"])
         if start < 0 or (rounds is not None and start > rounds) or float(ck["next_round"]) != start:
             raise RunDirError(f"{self.checkpoint}: next_round={ck['next_round']} is not a round of this run (0..{rounds})")
-        state = load_state(ck, problem, n_designs=n_designs, n_failures=n_failures, where=self.checkpoint)
+        state = state_values(ck, fields, problem, n_designs=n_designs, n_failures=n_failures, where=self.checkpoint)
         if any(f"history/{name}" in ck for name in history_keys):  # a checkpoint that stores its history whole
             history = {name: ck[f"history/{name}"].tolist() if f"history/{name}" in ck else [float("nan")] * start for name in history_keys}
             if any(len(v) != start for v in history.values()):
@@ -665,8 +684,6 @@ class RunFolder:
     # -- results -------------------------------------------------------------------------
     def artifacts(self, problem: Any) -> Any:
         """The before/after designs and failures of a finished run, as a recorder sees them."""
-        from mjx_robust.scenarios import Artifacts
-
         pops = self.read_populations()
         x_like, y_like = problem.design_shape(), problem.failure_shape()
         where = self.populations
@@ -713,11 +730,9 @@ STATE_TREES: dict[str, tuple[str, str | int]] = {
 
 
 def state_arrays(state: Any) -> dict[str, np.ndarray]:
-    """An engine state as flat arrays: each field of ``EngineState`` in turn (PyTree fields as
-    ``name/i`` leaves, :data:`STATE_TREES`; the others as one array each)."""
-    from mjx_robust import sharding
-
-    state = sharding.to_host(state)
+    """An engine state (on the host: :func:`mjx_robust.sharding.to_host`) as flat arrays: each field
+    of ``EngineState`` in turn (PyTree fields as ``name/i`` leaves, :data:`STATE_TREES`; the others
+    as one array each)."""
     arrays: dict[str, np.ndarray] = {}
     for name in state._fields:
         value = getattr(state, name)
@@ -730,19 +745,23 @@ def state_arrays(state: Any) -> dict[str, np.ndarray]:
     return arrays
 
 
-def load_state(
-    arrays: Mapping[str, np.ndarray], problem: Any, *, n_designs: int | None = None, n_failures: int | None = None, where: Any = None
-) -> Any:
-    """The engine state stored by :func:`state_arrays`, with the structure of ``problem``'s priors.
+def state_values(
+    arrays: Mapping[str, np.ndarray],
+    fields: Sequence[str],
+    problem: Any,
+    *,
+    n_designs: int | None = None,
+    n_failures: int | None = None,
+    where: Any = None,
+) -> dict[str, Any]:
+    """The engine state's ``fields`` stored by :func:`state_arrays`, checked, as host arrays (PyTree
+    fields with the structure of ``problem``'s priors); the engine builds its state from them
+    (:meth:`mjx_robust.engine.Engine.restore`).
 
     Every population leaf must have the prior's dtype and shape behind a leading axis
     (``n_designs`` / ``n_failures`` when given, else the stored one); the step sizes
     must be positive and finite and ``best_index`` a design's index.
     """
-    import jax.numpy as jnp
-
-    from mjx_robust.engine import EngineState
-
     sizes = {
         "n_designs": n_designs if n_designs is not None else _lead(arrays, "designs"),
         "n_failures": n_failures if n_failures is not None else _lead(arrays, "failures"),
@@ -750,11 +769,12 @@ def load_state(
     likes = {"design": problem.design_shape(), "failure": problem.failure_shape()}
     prefix = f"{where}: " if where is not None else ""
     values: dict[str, Any] = {}
-    for name in EngineState._fields:
+    for name in fields:
         if name in STATE_TREES:
             prior, lead = STATE_TREES[name]
-            tree = unflatten_tree(arrays, name, likes[prior], lead=sizes.get(lead, lead) if isinstance(lead, str) else lead, where=where)
-            values[name] = jax.tree.map(jnp.asarray, tree)
+            values[name] = unflatten_tree(
+                arrays, name, likes[prior], lead=sizes.get(lead, lead) if isinstance(lead, str) else lead, where=where
+            )
         elif name in arrays:
             values[name] = arrays[name]
         else:
@@ -764,12 +784,12 @@ def load_state(
             value = np.asarray(values[key])
             if value.shape != () or value.dtype.kind not in "iuf" or not (math.isfinite(float(value)) and float(value) > 0):
                 raise RunDirError(f"{prefix}{key} must be a positive finite number, not {values[key]!r}")
-            values[key] = jnp.asarray(value, jnp.float32)
+            values[key] = np.asarray(value, np.float32)
     if "best_index" in values:
         best, n_x = np.asarray(values["best_index"]), sizes["n_designs"]
         if best.shape != () or best.dtype.kind not in "iu" or not (n_x is None or 0 <= int(best) < n_x):
             raise RunDirError(f"{prefix}best_index must be a design's index (0..{n_x}), not {values['best_index']!r}")
-        values["best_index"] = jnp.asarray(best, jnp.int32)
+        values["best_index"] = np.asarray(best, np.int32)
     for key, shape in (("kept_score", (2,)), ("kept_round", ()), ("scales", (2,))):
         if key in values and (np.shape(values[key]) != shape or np.asarray(values[key]).dtype.kind not in "iuf"):
             raise RunDirError(f"{prefix}{key} must be {'a number' if not shape else f'{shape[0]} numbers'}, not {values[key]!r}")
@@ -777,11 +797,11 @@ def load_state(
         scales = np.asarray(values["scales"], dtype=np.float64)
         if not (np.all(np.isfinite(scales)) and np.all(scales > 0)):
             raise RunDirError(f"{prefix}scales must be positive finite numbers, not {values['scales']!r}")
-        values["scales"] = jnp.asarray(scales, jnp.float32)
-    for key, dtype in (("kept_score", jnp.float32), ("kept_round", jnp.int32)):
+        values["scales"] = np.asarray(scales, np.float32)
+    for key, dtype in (("kept_score", np.float32), ("kept_round", np.int32)):
         if key in values:
-            values[key] = jnp.asarray(values[key], dtype)
-    return EngineState(**{name: v if name in STATE_TREES else jnp.asarray(v) for name, v in values.items()})
+            values[key] = np.asarray(values[key], dtype)
+    return values
 
 
 def check_identity(arrays: Mapping[str, np.ndarray], identity: str, where: Path) -> None:

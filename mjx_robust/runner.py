@@ -25,10 +25,10 @@ import numpy as np
 
 from mjx_robust import runfolder as io
 from mjx_robust import sharding
-from mjx_robust.engine import HISTORY_KEYS, Engine, RunResult
+from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState, RunResult
 from mjx_robust.errors import ConfigError, RunDirError, ScenarioError
-from mjx_robust.runfolder import RunFolder
-from mjx_robust.scenarios import Artifacts, Scenario, import_plugins, load
+from mjx_robust.runfolder import Artifacts, RunFolder
+from mjx_robust.scenarios import Scenario, import_plugins, load
 from mjx_robust.stress import stress_costs, stress_test
 
 __all__ = [
@@ -245,9 +245,16 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round, identity: s
     t_start = time.perf_counter()
     state, start_round, history, elapsed = None, 0, None, 0.0
     if folder.checkpoint.exists():
-        state, start_round, history, elapsed = folder.read_checkpoint(
-            engine.problem, HISTORY_KEYS, n_designs=cfg.n_designs, n_failures=cfg.n_failures, rounds=cfg.rounds, identity=identity
+        values, start_round, history, elapsed = folder.read_checkpoint(
+            engine.problem,
+            HISTORY_KEYS,
+            fields=EngineState._fields,
+            n_designs=cfg.n_designs,
+            n_failures=cfg.n_failures,
+            rounds=cfg.rounds,
+            identity=identity,
         )
+        state = engine.restore(values)
     if sharding.is_writer():  # the log holds exactly the checkpoint's rounds (drops a torn or extra line)
         folder.reset_rounds([{name: history[name][i] for name in HISTORY_KEYS} for i in range(start_round)] if start_round else None)
 

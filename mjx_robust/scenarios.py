@@ -12,7 +12,8 @@ their own scenarios with :func:`register` (from any package or file); the comman
 line imports such modules with ``--import MODULE`` (or ``MJX_ROBUST_IMPORT``), and
 installed packages can declare them under the entry-point group
 ``mjx_robust.scenarios``. Listing the scenarios (:func:`listings`, ``mjx-robust list``)
-reads :data:`BUILTIN` and imports no scenario module, JAX or MuJoCo.
+reads the listing generated from the specs (:mod:`mjx_robust.builtin_listing`) and imports no
+scenario module, JAX or MuJoCo.
 
 Overrides may name any :class:`~mjx_robust.config.RunConfig` field or any of the
 scenario's parameters (a field name, a dotted path into a nested parameter, or a leaf
@@ -28,10 +29,14 @@ import os
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
+from mjx_robust.builtin_listing import LISTING
 from mjx_robust.config import RunConfig, as_dict, fields_of, override
 from mjx_robust.errors import ConfigError, ScenarioError
+
+if TYPE_CHECKING:
+    from mjx_robust.runfolder import Artifacts
 
 __all__ = [
     "Artifacts",
@@ -45,106 +50,69 @@ __all__ = [
     "split_overrides",
     "import_plugins",
     "BUILTIN",
-    "Listing",
-    "listed",
+    "LazyRef",
     "listings",
+    "listing_source",
 ]
 
 
-class Listing(NamedTuple):
-    """What ``mjx-robust list`` shows of a built-in scenario, known without importing its module."""
-
-    module: str  # the module whose ``SCENARIOS`` defines it
-    description: str
-    failure: str  # what counts as a failure, in words
-    dims: tuple[int, int]  # (dim x, dim y) at the defaults (the contract test checks them)
-
-
-_SEARCH = "mjx_robust.systems.search.scenarios"
-_SEARCH_FAILURE = "some hider escapes: its closest approach to every seeker exceeds the sensing range r"
-_FORMATION = "mjx_robust.systems.formation.scenarios"
-_FORMATION_FAILURE = "J >= 20: the comm graph's lambda_2 collapses or the goal is missed"
-_GRID = "mjx_robust.systems.grid.scenarios"
-_GRID_FAILURE = "limit violations of >= 0.01 p.u. in total, or a power flow that does not converge"
-
-#: Built-in scenarios: name -> where they are defined and what ``list`` shows.
-BUILTIN: dict[str, Listing] = {
-    "toy-gaussian": Listing(
-        "mjx_robust.systems.toy.scenarios",
-        "closed-form Gaussian posteriors: y ~ N(0, I), J = a |y - x|^2 (tests, examples)",
-        "J >= 2",
-        (2, 2),
-    ),
-    "search-3v5": Listing(
-        _SEARCH, "search-evasion at the hardware size: 3 seekers vs 5 hiders, 3.2 x 2.0 m, r = 0.25 m", _SEARCH_FAILURE, (30, 50)
-    ),
-    "search-6v10": Listing(_SEARCH, "search-evasion, 6 seekers vs 10 hiders, Bezier paths, 6.4 x 4.0 m, 100 s", _SEARCH_FAILURE, (60, 100)),
-    "search-12v20": Listing(
-        _SEARCH, "search-evasion, 12 seekers vs 20 hiders, Bezier paths, 12.8 x 4.0 m, 100 s", _SEARCH_FAILURE, (120, 200)
-    ),
-    "formation-5": Listing(
-        _FORMATION, "5 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up", _FORMATION_FAILURE, (30, 1228)
-    ),
-    "formation-10": Listing(
-        _FORMATION, "10 drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up", _FORMATION_FAILURE, (100, 1263)
-    ),
-    "grid-14": Listing(
-        _GRID, "AC dispatch on IEEE 14-bus under line failures (gen P/|V|, loads P/Q; one state per line)", _GRID_FAILURE, (32, 20)
-    ),
-    "grid-57": Listing(
-        _GRID, "AC dispatch on IEEE 57-bus under line failures (gen P/|V|, loads P/Q; one state per line)", _GRID_FAILURE, (98, 80)
-    ),
-    "f16-gcas": Listing(
-        "mjx_robust.systems.f16.scenarios",
-        "F-16 ground collision avoidance: GCAS + gated neural residual vs initial (h, phi, theta, p, q)",
-        "crash: the flight reaches the ground (every crash has J >= 20)",
-        (1701, 5),
-    ),
-    "push-franka": Listing(
-        "mjx_robust.systems.push.scenarios",
-        "Franka-like arm pushes a bottle (MJX contact scene): policy MLP (noisy h, r) -> push height, force",
-        "J >= 1: the object tips or is not pushed clear",
-        (1218, 7),
-    ),
-    "cartpole-lqr": Listing(
-        "mjx_robust.systems.suite.scenarios",
-        "dm-control's cart-pole (MJX builder): LQR gain multipliers vs masses, damping, motor, initial state, a push",
-        "J >= 1: the pole leans past 0.5 rad or the cart leaves +-1.6 m",
-        (4, 7),
-    ),
-    "walker-stand": Listing(
-        "mjx_robust.systems.suite.scenarios",
-        "dm-control's planar walker stands (MJX builder): PD + ankle balance gains vs torso mass, foot friction, motors, a push",
-        "J >= 1: the torso pitches past 0.5 rad or drops 0.25 m",
-        (4, 10),
-    ),
+#: Built-in scenarios: name -> the family module whose ``SCENARIOS`` defines it (imported on first
+#: use). Each spec states its own description, failure and dimensions; ``mjx-robust list`` shows
+#: them from :mod:`mjx_robust.builtin_listing`, generated from the specs
+#: (``python scripts/scenario_listing.py``), so that listing imports no family.
+BUILTIN: dict[str, str] = {
+    "toy-gaussian": "mjx_robust.systems.toy.scenarios",
+    "search-3v5": "mjx_robust.systems.search.scenarios",
+    "search-6v10": "mjx_robust.systems.search.scenarios",
+    "search-12v20": "mjx_robust.systems.search.scenarios",
+    "formation-5": "mjx_robust.systems.formation.scenarios",
+    "formation-10": "mjx_robust.systems.formation.scenarios",
+    "grid-14": "mjx_robust.systems.grid.scenarios",
+    "grid-57": "mjx_robust.systems.grid.scenarios",
+    "f16-gcas": "mjx_robust.systems.f16.scenarios",
+    "push-franka": "mjx_robust.systems.push.scenarios",
+    "cartpole-lqr": "mjx_robust.systems.suite.scenarios",
+    "walker-stand": "mjx_robust.systems.suite.scenarios",
 }
 
 
-def listed(name: str) -> dict[str, str]:
-    """``description`` and ``failure`` of a built-in scenario, for its module's :class:`ScenarioSpec`."""
-    entry = BUILTIN[name]
-    return {"description": entry.description, "failure": entry.failure}
+def __getattr__(name: str) -> Any:
+    if name == "Artifacts":  # lives with the run folder; re-exported here for recorders and plugins
+        from mjx_robust.runfolder import Artifacts
 
-
-ENTRY_POINT_GROUP = "mjx_robust.scenarios"
+        return Artifacts
+    raise AttributeError(f"module 'mjx_robust.scenarios' has no attribute {name!r}")
 
 
 @dataclasses.dataclass(frozen=True)
-class Artifacts:
-    """What a recorder draws: the design and failures before and after repair.
+class LazyRef:
+    """A function named by ``"package.module:attribute"``, imported when first called (a spec's
+    recorder or validator: the family's module is imported only when a run records or validates)."""
 
-    ``*_failures`` have a leading axis (one entry per failure chain). ``before``
-    is the initial design with failures predicted for it alone; ``after`` is the
-    repaired design with the run's final failures. ``history`` is the per-round
-    history (see :data:`mjx_robust.engine.HISTORY_KEYS`).
-    """
+    target: str
 
-    initial_design: Any
-    before_failures: Any
-    design: Any
-    failures: Any
-    history: Mapping[str, Any]
+    def __post_init__(self) -> None:
+        module, _, attr = self.target.partition(":")
+        if not module or not attr or any(not part.isidentifier() for part in (*module.split("."), *attr.split("."))):
+            raise ScenarioError(f"a lazy reference is 'package.module:function'; got {self.target!r}")
+
+    def resolve(self) -> Callable:
+        module_name, _, attr = self.target.partition(":")
+        try:
+            value: Any = importlib.import_module(module_name)
+            for part in attr.split("."):
+                value = getattr(value, part)
+        except Exception as exc:
+            raise ScenarioError(f"{self.target} failed to load ({type(exc).__name__}: {exc})") from exc
+        if not callable(value):
+            raise ScenarioError(f"{self.target} is not callable")
+        return value
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.resolve()(*args, **kwargs)
+
+
+ENTRY_POINT_GROUP = "mjx_robust.scenarios"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,9 +131,11 @@ class ScenarioSpec:
       dims: optional ``params -> (dim x, dim y)`` computed without building the
         problem, so that listing scenarios builds nothing.
       record: optional ``(scenario, artifacts) -> None``, called with a rerun
-        recording open; draws the failure modes (the cost curves are always logged).
+        recording open; draws the failure modes (the cost curves are always logged). A
+        ``"package.module:function"`` string names it lazily (:class:`LazyRef`).
       validate: optional ``(scenario, artifacts, backend, samples, seed) -> dict``:
-        replays the initial and repaired designs on another simulator back end.
+        replays the initial and repaired designs on another simulator back end (a string
+        names it lazily, as ``record``).
       smoke: overrides (parameters and run keys) giving a tiny version that compiles
         and runs in seconds on 2 CPU cores (contract and CLI tests).
       signature: optional ``scenario -> ((x, y, outputs) -> label)``: a discrete label
@@ -181,8 +151,8 @@ class ScenarioSpec:
     make_problem: Callable[[Any], Any]
     run: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     dims: Callable[[Any], tuple[int, int]] | None = None
-    record: Callable[[Scenario, Artifacts], None] | None = None
-    validate: Callable[..., dict] | None = None
+    record: Callable[[Scenario, Artifacts], None] | str | None = None
+    validate: Callable[..., dict] | str | None = None
     smoke: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     signature: Callable[[Scenario], Callable] | None = None
 
@@ -195,6 +165,12 @@ class ScenarioSpec:
             )
         if not callable(self.make_problem):
             raise ScenarioError(f"scenario {self.name}: make_problem must be callable")
+        for key in ("record", "validate"):
+            value = getattr(self, key)
+            if isinstance(value, str):
+                object.__setattr__(self, key, LazyRef(value))
+            elif value is not None and not callable(value):
+                raise ScenarioError(f"scenario {self.name}: {key} must be callable or 'package.module:function'")
         clash = {path.rsplit(".", 1)[-1] for path in fields_of(self.params)} & set(RunConfig.field_names())
         if clash:
             raise ScenarioError(f"scenario {self.name}: parameter names {sorted(clash)} clash with run-config keys")
@@ -308,13 +284,13 @@ def spec(name: str) -> ScenarioSpec:
         return _LOADED[name]
     if name not in BUILTIN:
         raise ScenarioError(f"unknown scenario {name!r}; known scenarios: {', '.join(names())}")
-    module_name = BUILTIN[name].module
+    module_name = BUILTIN[name]
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:
         raise ScenarioError(f"scenario {name}: its module {module_name} failed to import ({type(exc).__name__}: {exc})") from exc
     for item in getattr(module, "SCENARIOS", ()):
-        if item.name in BUILTIN and BUILTIN[item.name].module == module_name:
+        if BUILTIN.get(item.name) == module_name:
             _LOADED[item.name] = item
     if name not in _LOADED:
         raise ScenarioError(f"scenario {name}: module {module_name} does not define it in SCENARIOS")
@@ -327,16 +303,32 @@ def specs() -> list[ScenarioSpec]:
 
 
 def listings() -> list[dict[str, Any]]:
-    """What ``mjx-robust list`` shows, for every scenario: built-ins from :data:`BUILTIN` (no module
-    is imported), registered ones from their spec."""
+    """What ``mjx-robust list`` shows, for every scenario: built-ins from :mod:`mjx_robust.builtin_listing`
+    (generated from their specs: no family is imported), registered ones from their spec."""
     out = []
     for n in names():
         if n in _REGISTERED:
             out.append(_REGISTERED[n].listing())
-        else:
-            e = BUILTIN[n]
-            out.append({"name": n, "dim_x": e.dims[0], "dim_y": e.dims[1], "failure": e.failure, "description": e.description})
+        elif n in LISTING:
+            out.append({"name": n, **LISTING[n]})
+        else:  # a built-in the generated listing does not know yet: ask its spec
+            out.append(spec(n).listing())
     return out
+
+
+def listing_source() -> str:
+    """The source of :mod:`mjx_robust.builtin_listing`, from the built-in specs (imports every family)."""
+    rows = []
+    for n in sorted(BUILTIN):
+        entry = {k: v for k, v in spec(n).listing().items() if k != "name"}
+        rows.append(f"    {n!r}: {entry!r},")
+    return (
+        '"""What ``mjx-robust list`` shows of the built-in scenarios, without importing their families.\n\n'
+        "Generated from the scenarios' specs by ``python scripts/scenario_listing.py``; do not edit\n"
+        '(``tests/test_layout.py`` checks that it matches the specs).\n"""\n\n'
+        "# fmt: off\n"
+        "LISTING = {\n" + "\n".join(rows) + "\n}\n"
+    )
 
 
 def split_overrides(item: ScenarioSpec, overrides: Mapping[str, Any]) -> tuple[dict[str, Any], Any]:

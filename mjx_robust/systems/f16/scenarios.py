@@ -33,7 +33,7 @@ import dataclasses
 import numpy as np
 
 from mjx_robust.errors import ConfigError
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.f16.control import GcasConfig
 from mjx_robust.systems.f16.policy import PolicyConfig
 from mjx_robust.systems.f16.sim import SimConfig
@@ -100,16 +100,11 @@ def make_problem(params: F16Params):
     )
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.f16.record import record
-
-    record(scenario, artifacts)
-
-
 SCENARIOS = [
     ScenarioSpec(
         name="f16-gcas",
-        **listed("f16-gcas"),
+        description="F-16 ground collision avoidance: GCAS + gated neural residual vs initial (h, phi, theta, p, q)",
+        failure="crash: the flight reaches the ground (every crash has J >= 20)",
         params=F16Params(),
         make_problem=make_problem,
         dims=lambda p: (sum(int(np.prod(s)) for s in p.policy.shapes().values()), 5),
@@ -127,7 +122,7 @@ SCENARIOS = [
             "repair_prior_samples": 16,
             "validation_samples": 256,
         },
-        record=_record,
+        record="mjx_robust.systems.f16.record:record",
         smoke={
             "horizon_s": 1.0,
             "rounds": 3,

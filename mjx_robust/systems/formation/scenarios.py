@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.formation.model import FormationEnv
 
 __all__ = ["SCENARIOS", "make_problem", "RUN", "SMOKE"]
@@ -101,21 +101,17 @@ def _signature(scenario):
     return label
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.formation.record import record
-
-    record(scenario, artifacts)
-
-
 def _spec(name: str, **params) -> ScenarioSpec:
+    n = dataclasses.replace(FormationEnv(), **params).n
     return ScenarioSpec(
         name=name,
-        **listed(name),
+        description=f"{n} drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up",
+        failure="J >= 20: the comm graph's lambda_2 collapses or the goal is missed",
         params=dataclasses.replace(FormationEnv(), **params),
         make_problem=make_problem,
         dims=FormationEnv.dims,
         run=dict(RUN),
-        record=_record,
+        record="mjx_robust.systems.formation.record:record",
         smoke=dict(SMOKE),
         signature=_signature,
     )

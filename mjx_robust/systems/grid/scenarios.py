@@ -41,7 +41,7 @@ import re
 from functools import lru_cache
 
 from mjx_robust.errors import ConfigError
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 
 __all__ = ["SCENARIOS", "GridParams", "make_problem", "dispatch_problem", "case_data"]
 
@@ -143,12 +143,6 @@ def _dims(params: GridParams) -> tuple[int, int]:
     return sum(dispatch.design_sizes().values()), dispatch.network.n_line
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.grid.record import record
-
-    record(scenario, artifacts)
-
-
 def _signature(scenario):
     """Which lines are out: 1 for a line whose state y_l < 0 (admittance below half its nominal)."""
     del scenario
@@ -158,12 +152,6 @@ def _signature(scenario):
         return (y < 0).astype("int32")
 
     return label
-
-
-def _validate(scenario, artifacts, backend, samples, seed) -> dict:
-    from mjx_robust.systems.grid.validate import validate
-
-    return validate(scenario, artifacts, backend, samples, seed)
 
 
 def _run(step_size_failure: float, **extra) -> dict:
@@ -180,6 +168,8 @@ def _run(step_size_failure: float, **extra) -> dict:
         **extra,
     }
 
+
+FAILURE = "limit violations of >= 0.01 p.u. in total, or a power flow that does not converge"
 
 SMOKE = {
     "rounds": 3,
@@ -198,19 +188,21 @@ SMOKE = {
 SCENARIOS = [
     ScenarioSpec(
         name="grid-14",
-        **listed("grid-14"),
+        description="AC dispatch on IEEE 14-bus under line failures (gen P/|V|, loads P/Q; one state per line)",
+        failure=FAILURE,
         params=GridParams(case="case14"),
         make_problem=make_problem,
         dims=_dims,
         run=_run(1e-2),
-        record=_record,
-        validate=_validate,
+        record="mjx_robust.systems.grid.record:record",
+        validate="mjx_robust.systems.grid.validate:validate",
         smoke=SMOKE,
         signature=_signature,
     ),
     ScenarioSpec(
         name="grid-57",
-        **listed("grid-57"),
+        description="AC dispatch on IEEE 57-bus under line failures (gen P/|V|, loads P/Q; one state per line)",
+        failure=FAILURE,
         params=GridParams(case="case57"),
         make_problem=make_problem,
         dims=_dims,
@@ -218,8 +210,8 @@ SCENARIOS = [
         # acceptance here (measured, 2 seeds), so 1e-3
         # tau_x = 1e-7 and the mean over designs: at the paper's 1e-6 the design chains do not move
         run=_run(1e-3, step_size_design=1e-7, failure_aggregate="mean"),
-        record=_record,
-        validate=_validate,
+        record="mjx_robust.systems.grid.record:record",
+        validate="mjx_robust.systems.grid.validate:validate",
         smoke=SMOKE,
         signature=_signature,
     ),

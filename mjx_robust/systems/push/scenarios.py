@@ -22,7 +22,7 @@ from typing import Any
 
 from mjx_robust.config import override
 from mjx_robust.errors import ConfigError
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.push.control import ControllerConfig
 from mjx_robust.systems.push.cpu import CpuSettings
 from mjx_robust.systems.push.episode import PushEpisode, TaskConfig
@@ -125,22 +125,11 @@ def make_problem(params: PushParams | Mapping[str, Any] | None = None):
     )
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.push.record import record
-
-    record(scenario, artifacts)
-
-
-def _validate(scenario, artifacts, backend: str, samples: int, seed: int) -> dict:
-    from mjx_robust.systems.push.validate import validate
-
-    return validate(scenario, artifacts, backend, samples, seed)
-
-
 SCENARIOS = [
     ScenarioSpec(
         name="push-franka",
-        **listed("push-franka"),
+        description="Franka-like arm pushes a bottle (MJX contact scene): policy MLP (noisy h, r) -> push height, force",
+        failure="J >= 1: the object tips or is not pushed clear",
         params=PushParams(),
         make_problem=make_problem,
         dims=lambda p: (n_parameters(p.policy), 7),
@@ -164,8 +153,8 @@ SCENARIOS = [
             "stress_samples": 10_000,
             "stress_batch": 1_000,
         },
-        record=_record,
-        validate=_validate,
+        record="mjx_robust.systems.push.record:record",
+        validate="mjx_robust.systems.push.validate:validate",
         smoke={
             # MALA, the paper's method: on CPU the episode is one host call (scene.physics_call),
             # compiled once per process and shared with the contract test's cost-and-gradient

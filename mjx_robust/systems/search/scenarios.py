@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.search.model import SearchEnv
 
 __all__ = ["SCENARIOS", "make_problem", "RUN", "SMOKE"]
@@ -92,12 +92,6 @@ def make_problem(env: SearchEnv):
     )
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.search.record import record
-
-    record(scenario, artifacts)
-
-
 def _signature(scenario):
     """Which hiders escape: 1 for a hider whose smooth closest approach to every seeker stays beyond the sensing range."""
     env = scenario.params
@@ -113,22 +107,39 @@ def _dims(env: SearchEnv) -> tuple[int, int]:
     return env.n_seek * env.n_control * 2, env.n_hide * env.n_control * 2
 
 
-def _spec(name: str, **params) -> ScenarioSpec:
+FAILURE = "some hider escapes: its closest approach to every seeker exceeds the sensing range r"
+
+
+def _spec(name: str, description: str, **params) -> ScenarioSpec:
     return ScenarioSpec(
         name=name,
-        **listed(name),
+        description=description,
+        failure=FAILURE,
         params=dataclasses.replace(SearchEnv(), **params),
         make_problem=make_problem,
         dims=_dims,
         run=dict(RUN),
-        record=_record,
+        record="mjx_robust.systems.search.record:record",
         smoke=dict(SMOKE),
         signature=_signature,
     )
 
 
 SCENARIOS = [
-    _spec("search-6v10", width=6.4, height=4.0),
-    _spec("search-12v20", n_seek=12, n_hide=20, width=12.8, height=4.0),
-    _spec("search-3v5", n_seek=3, n_hide=5, sensing_range=0.25),
+    _spec("search-6v10", "search-evasion, 6 seekers vs 10 hiders, Bezier paths, 6.4 x 4.0 m, 100 s", width=6.4, height=4.0),
+    _spec(
+        "search-12v20",
+        "search-evasion, 12 seekers vs 20 hiders, Bezier paths, 12.8 x 4.0 m, 100 s",
+        n_seek=12,
+        n_hide=20,
+        width=12.8,
+        height=4.0,
+    ),
+    _spec(
+        "search-3v5",
+        "search-evasion at the hardware size: 3 seekers vs 5 hiders, 3.2 x 2.0 m, r = 0.25 m",
+        n_seek=3,
+        n_hide=5,
+        sensing_range=0.25,
+    ),
 ]

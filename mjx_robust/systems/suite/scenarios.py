@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 from mjx_robust.errors import ConfigError
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.suite.scenes import CartpoleScene, WalkerScene
 
 __all__ = ["SCENARIOS", "CartpoleParams", "WalkerParams", "system_of"]
@@ -66,18 +66,6 @@ def _problem(params):
     return system_of(params).problem
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.suite.record import record
-
-    record(scenario, artifacts)
-
-
-def _validate(scenario, artifacts, backend: str, samples: int, seed: int) -> dict:
-    from mjx_robust.systems.suite.validate import validate
-
-    return validate(scenario, artifacts, backend, samples, seed)
-
-
 _RUN = {
     # gains in their own units: the paper's tau_x = 1e-2 moves a multiplier in [0, 2] by 0.14 per step
     "rounds": 10,
@@ -109,24 +97,26 @@ _SMOKE = {
 SCENARIOS = [
     ScenarioSpec(
         name="cartpole-lqr",
-        **listed("cartpole-lqr"),
+        description="dm-control's cart-pole (MJX builder): LQR gain multipliers vs masses, damping, motor, initial state, a push",
+        failure="J >= 1: the pole leans past 0.5 rad or the cart leaves +-1.6 m",
         params=CartpoleParams(),
         make_problem=_problem,
         dims=lambda p: (4, 7),
         run=dict(_RUN),
-        record=_record,
-        validate=_validate,
+        record="mjx_robust.systems.suite.record:record",
+        validate="mjx_robust.systems.suite.validate:validate",
         smoke={**_SMOKE, "duration": 0.2, "integrator": "euler"},
     ),
     ScenarioSpec(
         name="walker-stand",
-        **listed("walker-stand"),
+        description="dm-control's planar walker stands (MJX builder): PD + ankle balance gains vs torso mass, foot friction, motors, a push",
+        failure="J >= 1: the torso pitches past 0.5 rad or drops 0.25 m",
         params=WalkerParams(),
         make_problem=_problem,
         dims=lambda p: (4, 10),
         run={**_RUN, "step_size_design": 1e-3, "step_size_failure": 1e-3},
-        record=_record,
-        validate=_validate,
+        record="mjx_robust.systems.suite.record:record",
+        validate="mjx_robust.systems.suite.validate:validate",
         smoke={**_SMOKE, "duration": 0.05},
     ),
 ]

@@ -2,30 +2,19 @@
 
 from __future__ import annotations
 
-from mjx_robust.scenarios import ScenarioSpec, listed
-from mjx_robust.systems.toy.model import ToyParams
+from mjx_robust.scenarios import ScenarioSpec
+from mjx_robust.systems.toy.model import ToyParams, make_problem
 
 __all__ = ["SCENARIOS"]
-
-
-def _make_problem(params):
-    from mjx_robust.systems.toy.model import make_problem
-
-    return make_problem(params)
-
-
-def _record(scenario, artifacts):
-    from mjx_robust.systems.toy.record import record
-
-    record(scenario, artifacts)
 
 
 SCENARIOS = [
     ScenarioSpec(
         name="toy-gaussian",
-        **listed("toy-gaussian"),
+        description="closed-form Gaussian posteriors: y ~ N(0, I), J = a |y - x|^2 (tests, examples)",
+        failure="J >= 2",
         params=ToyParams(),
-        make_problem=_make_problem,
+        make_problem=make_problem,
         dims=lambda p: (p.dim, p.dim),
         run={
             "rounds": 20,
@@ -36,7 +25,7 @@ SCENARIOS = [
             "step_size_failure": 0.05,
             "quench_rounds": 0,
         },
-        record=_record,
+        record="mjx_robust.systems.toy.record:record",
         smoke={
             "rounds": 3,
             "substeps": 3,
