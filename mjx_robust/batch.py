@@ -41,10 +41,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_robust import runfolder as io
-from mjx_robust import sharding
+from mjx_robust import runner, sharding
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
+from mjx_robust.scenarios import import_plugins, load
 
 __all__ = ["run_batch", "batched_round"]
 
@@ -117,8 +118,6 @@ def run_batch(
     it (runs at the same round are batched together). The request is checked as
     :func:`~mjx_robust.runner.run_scenario` checks it, before any folder is written.
     """
-    from mjx_robust import runner
-    from mjx_robust.scenarios import import_plugins, load
 
     seeds = [runner.check_seed(s) for s in seeds]
     if len(folders) != len(seeds) or not seeds:

@@ -30,9 +30,12 @@ from typing import Any
 import numpy as np
 
 from mjx_robust import runfolder as io
+from mjx_robust import scenarios as registry
+from mjx_robust.batch import run_batch
 from mjx_robust.config import METHODS
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
+from mjx_robust.runner import run_scenario, stress_test_run
 
 __all__ = [
     "RunRecord",
@@ -109,9 +112,6 @@ def run_matrix(
     method run as one batch in this process (:func:`mjx_robust.batch.run_batch`: one compiled
     round for all of them, the same folders).
     """
-    from mjx_robust import scenarios
-    from mjx_robust.runner import run_scenario, stress_test_run
-
     methods = _parse_list(methods, str, "--methods")
     bad = [m for m in methods if m not in METHODS]
     if bad:
@@ -131,15 +131,13 @@ def run_matrix(
     if stress_samples < 0:
         raise ConfigError(f"--stress-samples must be >= 0; got {stress_samples}")
     overrides = dict(overrides or {})
-    scenarios.import_plugins(list(imports))
-    scenarios.load(scenario, **overrides)  # fail now, not in every run, on a bad name or override
+    registry.import_plugins(list(imports))
+    registry.load(scenario, **overrides)  # fail now, not in every run, on a bad name or override
     folders = [matrix_folder(runs, scenario, m, s, tag) for m in methods for s in seeds]
     todo = [(m, s, f) for (m, s), f in zip([(m, s) for m in methods for s in seeds], folders) if not RunFolder(f).is_finished()]
     t_end = None if deadline_s is None else time.monotonic() + deadline_s
 
     if batch:
-        from mjx_robust.batch import run_batch
-
         for method in methods:
             mine = [(s, f) for m, s, f in todo if m == method]
             if not mine:
@@ -679,16 +677,14 @@ def reproduce(
     ``quick`` runs each scenario at its tiny smoke size (a minute on a laptop) in
     ``RUNS/SCENARIO-quick``, to see the whole pipeline work before a full run.
     """
-    from mjx_robust import scenarios
-
     out = Path(out)
     folders = []
     for name in scenario_names:
-        spec = scenarios.spec(name)
+        spec = registry.spec(name)
         extra = {k: v for k, v in spec.smoke.items() if k != "method"} if quick else {}
         extra.update(overrides or {})
         n = stress_samples if stress_samples is not None else (int(extra.get("stress_samples", 1000)) if quick else None)
-        n = n if n is not None else scenarios.load(name, **extra).config.stress_samples
+        n = n if n is not None else registry.load(name, **extra).config.stress_samples
         folders += run_matrix(
             name, methods, seeds, runs=runs, tag="quick" if quick else "", overrides=extra, stress_samples=n, jobs=jobs, log=log
         )

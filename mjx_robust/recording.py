@@ -16,6 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from mjx_robust.errors import RunDirError
+from mjx_robust.runfolder import atomic_write_bytes, check_output_path
+
 __all__ = ["recording", "log_history", "cost_colors", "entity_paths", "CURVES"]
 
 #: History entries logged as curves.
@@ -42,9 +45,6 @@ def recording(path: str | os.PathLike, application_id: str = "mjx_robust") -> It
     the previous file at ``path`` stays as it was.
     """
     import rerun as rr
-
-    from mjx_robust.errors import RunDirError
-    from mjx_robust.runfolder import atomic_write_bytes, check_output_path
 
     path = Path(path)
     check_output_path(path)  # a device or FIFO in its place is refused before the drawing

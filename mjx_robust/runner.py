@@ -10,12 +10,14 @@ finished run back (the folder format itself is :mod:`mjx_robust.runfolder`'s).
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import platform
 import secrets
 import time
 from collections.abc import Callable, Mapping
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +29,12 @@ from mjx_robust import runfolder as io
 from mjx_robust import sharding
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState, RunResult
 from mjx_robust.errors import ConfigError, RunDirError, ScenarioError
+from mjx_robust.estimate import METHODS, estimate
+from mjx_robust.modes import find_modes, map_in_batches, signature_key
+from mjx_robust.priors import missing_standard_map
+from mjx_robust.recording import recording
 from mjx_robust.runfolder import Artifacts, RunFolder
-from mjx_robust.scenarios import Scenario, import_plugins, load
+from mjx_robust.scenarios import Scenario, import_plugins, load, names
 from mjx_robust.stress import stress_costs, stress_test
 
 __all__ = [
@@ -52,7 +58,6 @@ BEFORE_KEY_SALT = 0xBEF0  # the "before repair" prediction's key
 
 def versions() -> dict[str, str]:
     """Versions of the packages a result depends on."""
-    from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
     for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "rerun-sdk", "mjx_robust"):
@@ -145,7 +150,6 @@ def run_identity(scenario: Scenario, seed: int) -> str:
     parameters (floats exactly: NaN, Infinity and -Infinity are told apart). ``rounds`` is left out
     when the rounds before the last one do not depend on it (no tempering, no quench), so such a
     run can be lengthened or shortened on resume."""
-    import json
 
     config = scenario.config.to_dict()
     if not config.get("tempering") and not config.get("quench_rounds"):
@@ -156,7 +160,6 @@ def run_identity(scenario: Scenario, seed: int) -> str:
 
 def _plain(value: Any) -> Any:
     """``value`` as it reads back from JSON (tuples -> lists, non-finite -> null)."""
-    import json
 
     return json.loads(json.dumps(io.jsonable(value)))
 
@@ -309,7 +312,6 @@ def _before_repair(scenario: Scenario, engine: Engine, result: RunResult, key) -
 def failure_spread(problem, failures) -> float | None:
     """Mean pairwise distance of a failure population in the prior's standard-normal space
     (a diversity measure: 0 when every chain sits on one point), or None without the map."""
-    from mjx_robust.priors import missing_standard_map
 
     if missing_standard_map(problem.failure_prior):
         return None
@@ -460,7 +462,6 @@ def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, s
 
 
 def _write_recording(folder: RunFolder, scenario: Scenario, artifacts: Artifacts) -> None:
-    from mjx_robust.recording import recording
 
     with recording(folder.recording, application_id="mjx_robust"):
         scenario.record(artifacts)
@@ -472,7 +473,6 @@ def load_run(path: str | os.PathLike) -> tuple[dict[str, Any], Scenario, RunFold
     summary = folder.read_summary()
     # a folder names no code to execute: its scenario must be registered already (built in,
     # an entry point, --import or MJX_ROBUST_IMPORT); summary.json's "imports" of older versions is ignored
-    from mjx_robust.scenarios import names
 
     if summary["scenario"] not in names():
         raise ScenarioError(
@@ -671,7 +671,6 @@ def failure_modes_report(scenario: Scenario, design, samples, *, costs=None, wei
 
     Returns ``(report, generic Modes, signature Modes or None)``; the report is JSON-ready.
     """
-    from mjx_robust.modes import find_modes
 
     problem = scenario.problem
     n = int(np.shape(jax.tree.leaves(samples)[0])[0])
@@ -702,8 +701,6 @@ def _write_modes_recording(folder: RunFolder, scenario: Scenario, artifacts: Art
     failures (before: the initial design against them; after: the repaired design), and a
     table of the modes (share, standard error, cost) under ``modes/table``."""
     import rerun as rr
-
-    from mjx_robust.recording import recording
 
     path = folder.path / MODES_RECORDING
     lines = ["| mode | share | s.e. | samples | cost of representative |", "|---|---|---|---|---|"]
@@ -741,7 +738,6 @@ def estimate_run(
     record: bool = True,
 ) -> dict[str, Any]:
     """The failure probability of a finished run's design, holding the folder's lock (:func:`_estimate_run`)."""
-    from mjx_robust.estimate import METHODS
 
     if method not in METHODS:
         raise ConfigError(f"unknown estimation method {method!r}; choose one of {', '.join(METHODS)}")
@@ -778,7 +774,6 @@ def _estimate_run(
     the estimator's failure samples (weighted, with their ancestor groups) and, apart, of
     the run's predicted failures.
     """
-    from mjx_robust.estimate import METHODS, estimate
 
     if method not in METHODS:
         raise ConfigError(f"unknown estimation method {method!r}; choose one of {', '.join(METHODS)}")
@@ -980,7 +975,6 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _observed_failure_modes(scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec, failed) -> dict[str, Any]:
-    from mjx_robust.modes import find_modes, map_in_batches, signature_key
 
     problem = scenario.problem
     batch = max(1, int(batch))

@@ -28,6 +28,7 @@ import importlib.util
 import os
 import sys
 from collections.abc import Callable, Mapping
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -202,7 +203,7 @@ class Scenario:
 
     def record(self, artifacts: Artifacts) -> None:
         """Draw the failure modes into the current rerun recording."""
-        from mjx_robust import recording
+        from mjx_robust import recording  # loads the run folder, so JAX: not for mjx-robust list
 
         recording.log_history(artifacts.history)
         if self.spec.record is not None:
@@ -261,8 +262,6 @@ def import_plugins(modules: list[str] | tuple[str, ...] = ()) -> list[str]:
         done.append(target)
     if "entry-points" not in _PLUGINS_DONE:
         _PLUGINS_DONE.add("entry-points")
-        from importlib.metadata import entry_points
-
         for ep in entry_points(group=ENTRY_POINT_GROUP):
             try:
                 ep.load()

@@ -48,8 +48,11 @@ import numpy as np
 from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
 
+from mjx_robust import priors
+from mjx_robust.assets import import_mjx
 from mjx_robust.errors import ProblemError
 from mjx_robust.mjx.perturb import Bound, Perturbation, bind
+from mjx_robust.problem import Problem
 
 __all__ = ["State", "Trajectory", "MjxSystem", "build", "load_model", "FIELDS", "DERIVED_FIELDS"]
 
@@ -122,7 +125,6 @@ def load_model(model: Any, edit: Callable | None = None):
 
 
 def _put_model(mj_model, where: str):
-    from mjx_robust.assets import import_mjx
 
     mjx = import_mjx()
     try:
@@ -413,8 +415,6 @@ class MjxSystem:
     @property
     def problem(self):
         if "problem" not in self._cache:
-            from mjx_robust.problem import Problem
-
             self._cache["problem"] = Problem(
                 cost=self.cost,
                 design_prior=self.design_prior,
@@ -469,7 +469,6 @@ def _np_set(arr, index, v):
 
 
 def _mjx():
-    from mjx_robust.assets import import_mjx
 
     return import_mjx()
 
@@ -527,7 +526,6 @@ def build(
       chunk: lanes per host-call chunk.
       name: the problem's name.
     """
-    from mjx_robust import priors
 
     where = str(model) if isinstance(model, (str, os.PathLike)) and not str(model).lstrip().startswith("<") else "the model"
     mj_model = load_model(model, edit)

@@ -10,11 +10,13 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import priors
 from mjx_robust.errors import ProblemError
 
 __all__ = ["mlp", "lqr_gain"]
@@ -25,7 +27,6 @@ def mlp(mj_model, obs_dim: int, hidden: Sequence[int] = (32, 32), *, bound: floa
 
     ``bound``: each weight's prior is ``SmoothUniform(-bound / sqrt(fan_in), +bound / sqrt(fan_in))``.
     """
-    from mjx_robust import priors
 
     nu = int(mj_model.nu)
     if nu < 1:
@@ -60,7 +61,6 @@ def mlp(mj_model, obs_dim: int, hidden: Sequence[int] = (32, 32), *, bound: floa
 
 def lqr_gain(mj_model, qpos: np.ndarray, ctrl: np.ndarray, q_weights: Sequence[float], r_weights: Sequence[float], eps: float = 1e-6):
     """The discrete-time LQR gain ``K`` (nu, 2 nv) of ``mj_model`` about ``(qpos, qvel = 0, ctrl)``."""
-    import copy
 
     import mujoco
     import scipy.linalg

@@ -12,7 +12,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import numpy as np
+
+from mjx_robust.mjx.cpu import cpu_trajectories, evaluate, mjx_trajectories
 
 __all__ = ["log_episode", "record_designs"]
 
@@ -70,7 +73,6 @@ def _geoms(rr, path: str, model, body: int) -> None:
 
 def log_episode(rr, path: str, system, x, y: dict[str, Any], offset=(0.0, 0.0, 0.0)) -> dict[str, Any]:
     """Replay design ``x`` against one sample ``y`` on CPU MuJoCo and log it under ``path``."""
-    from mjx_robust.mjx.cpu import cpu_trajectories, evaluate
 
     ys = {k: np.asarray(v)[None] for k, v in y.items()}
     traj, (xpos, xquat) = cpu_trajectories(system, x, ys, keep_bodies=True)
@@ -96,10 +98,7 @@ def log_episode(rr, path: str, system, x, y: dict[str, Any], offset=(0.0, 0.0, 0
 
 def record_designs(system, artifacts, k: int, spacing: float = 1.5) -> None:
     """The worst ``k`` predicted failures (by the MJX cost) before and after repair, side by side."""
-    import jax
     import rerun as rr
-
-    from mjx_robust.mjx.cpu import evaluate, mjx_trajectories
 
     if k <= 0:
         return

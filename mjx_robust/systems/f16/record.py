@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.recording import cost_colors
 from mjx_robust.systems.f16 import control
 from mjx_robust.systems.f16 import policy as policy_mod
 from mjx_robust.systems.f16 import sim as sim_mod
@@ -29,8 +30,6 @@ def _flights(scenario, design, ys):
 def record(scenario, artifacts) -> None:
     """3-D flight paths over the ground, and altitude over time, before and after repair."""
     import rerun as rr
-
-    from mjx_robust.recording import cost_colors
 
     sim, pol = scenario.params.sim, scenario.params.policy
     level = scenario.problem.failure_level

@@ -30,10 +30,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import priors
 from mjx_robust.errors import ConfigError
+from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
+from mjx_robust.systems.f16 import policy as policy_mod
+from mjx_robust.systems.f16 import sim as sim_mod
 from mjx_robust.systems.f16.control import GcasConfig
 from mjx_robust.systems.f16.policy import PolicyConfig
 from mjx_robust.systems.f16.sim import SimConfig
@@ -67,7 +72,6 @@ class F16Params:
 
 def initial_conditions(y, params: F16Params):
     """Physical (h, phi, theta, p, q) of exogenous sample(s) ``y`` (undoes whitening)."""
-    import jax.numpy as jnp
 
     if params.whiten_failures:
         return jnp.asarray(Y_LOC, jnp.float32) + jnp.asarray(Y_SCALE, jnp.float32) * y
@@ -75,10 +79,6 @@ def initial_conditions(y, params: F16Params):
 
 
 def make_problem(params: F16Params):
-    from mjx_robust import priors
-    from mjx_robust.problem import Problem
-    from mjx_robust.systems.f16 import policy as policy_mod
-    from mjx_robust.systems.f16 import sim as sim_mod
 
     sim, pol, gcas = params.sim, params.policy, params.gcas
     failure_prior = priors.Normal(0.0, 1.0, shape=(5,)) if params.whiten_failures else priors.Normal(Y_LOC, Y_SCALE)

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.recording import cost_colors
 from mjx_robust.systems.common import bernstein_basis, bezier_points, soft_adjacency
 from mjx_robust.systems.formation.model import FormationEnv, wind_force
 
@@ -37,8 +38,6 @@ def _adjacency_over_time(env):
 
 def _draw_stage(stage: str, env: FormationEnv, design, failures) -> None:
     import rerun as rr
-
-    from mjx_robust.recording import cost_colors
 
     design = jnp.asarray(design)
     rollout = _batched_rollout(env)(design, failures)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.formation.model import FormationEnv
 
@@ -79,7 +80,6 @@ SMOKE = {
 
 
 def make_problem(env: FormationEnv):
-    from mjx_robust.problem import Problem
 
     return Problem(
         cost=env.cost,

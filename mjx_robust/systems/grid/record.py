@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.recording import cost_colors
 from mjx_robust.systems.grid.dispatch import DispatchProblem
 from mjx_robust.systems.grid.layout import spring_layout
 from mjx_robust.systems.grid.scenarios import dispatch_problem
@@ -34,8 +35,6 @@ def _snapshot_fn(dispatch: DispatchProblem):
 
 def _draw(prefix: str, dispatch: DispatchProblem, snapshot, pos: np.ndarray, x, y, label: str) -> None:
     import rerun as rr
-
-    from mjx_robust.recording import cost_colors
 
     net = dispatch.network
     ones = np.ones(net.n_line, dtype=np.float32)

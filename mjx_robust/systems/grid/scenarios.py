@@ -40,8 +40,13 @@ import math
 import re
 from functools import lru_cache
 
+import jax.numpy as jnp
+
 from mjx_robust.errors import ConfigError
+from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
+from mjx_robust.systems.grid.case import load_case
+from mjx_robust.systems.grid.dispatch import SLACK_MODELS, DispatchProblem, line_state_prior
 
 __all__ = ["SCENARIOS", "GridParams", "make_problem", "dispatch_problem", "case_data"]
 
@@ -83,14 +88,12 @@ def case_data(name: str) -> dict:
 
 @lru_cache(maxsize=8)
 def _network(name: str):
-    from mjx_robust.systems.grid.case import load_case
 
     return load_case(case_data(name), name=name)
 
 
 def dispatch_problem(params: GridParams):
     """The :class:`~mjx_robust.systems.grid.dispatch.DispatchProblem` a parameter set describes."""
-    from mjx_robust.systems.grid.dispatch import SLACK_MODELS, DispatchProblem
 
     if params.slack_model not in SLACK_MODELS:
         raise ConfigError(f"slack_model must be one of {', '.join(SLACK_MODELS)}; got {params.slack_model!r}")
@@ -109,10 +112,6 @@ def dispatch_problem(params: GridParams):
 
 
 def make_problem(params: GridParams):
-    import jax.numpy as jnp
-
-    from mjx_robust.problem import Problem
-    from mjx_robust.systems.grid.dispatch import line_state_prior
 
     dispatch = dispatch_problem(params)
     net = dispatch.network

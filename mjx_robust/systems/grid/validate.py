@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_robust.errors import ConfigError
+from mjx_robust.systems.grid.reference import reference_evaluation
 from mjx_robust.systems.grid.scenarios import case_data, dispatch_problem
 
 __all__ = ["validate"]
@@ -21,7 +22,6 @@ def validate(scenario, artifacts, backend: str, samples: int, seed: int) -> dict
     cost is recomputed from PYPOWER's solution of the same operating point (line
     multipliers as scaled branch impedances) and compared with ours.
     """
-    from mjx_robust.systems.grid.reference import reference_evaluation
 
     if backend not in ("pypower", "cpu"):
         raise ConfigError(f"grid scenarios validate against PYPOWER: --backend pypower (or cpu); got {backend!r}")

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
+from mjx_robust.assets import import_mjx
 from mjx_robust.errors import ConfigError
 from mjx_robust.systems.push.control import ControlConstants, ControllerConfig, control_law
 from mjx_robust.systems.push.scene import ARM_DOFS, ObjectParams, PushScene
@@ -113,7 +114,6 @@ class PushEpisode:
     """
 
     def __init__(self, scene: PushScene, controller: ControllerConfig | None = None, task: TaskConfig | None = None):
-        from mjx_robust.assets import import_mjx
 
         mjx = import_mjx()
 

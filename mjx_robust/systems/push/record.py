@@ -21,11 +21,12 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from mjx_robust.recording import cost_colors
 from mjx_robust.systems.push.cpu import CpuSettings, cpu_model, run_cpu_episode
 from mjx_robust.systems.push.episode import OUTCOMES, classify, cost_from_outcome
 from mjx_robust.systems.push.scenarios import PushSetup, make_push
 from mjx_robust.systems.push.scene import ObjectParams
-from mjx_robust.systems.push.validate import plans
+from mjx_robust.systems.push.validate import mjx_outcomes, plans
 
 __all__ = ["record", "log_episode"]
 
@@ -85,7 +86,6 @@ def log_episode(
     settings: CpuSettings | None = None,
 ) -> dict[str, Any]:
     """Replay one episode on CPU and log it under ``path``; returns its outcome summary."""
-    from mjx_robust.recording import cost_colors
 
     ep = setup.episode
     obj = ObjectParams(*(float(v) for v in y[:5]))
@@ -139,7 +139,6 @@ def record(scenario, artifacts) -> None:
         ys = np.asarray(failures, dtype=np.float64).reshape(-1, 7)
         pl = plans(setup, design, ys)
         # rank by the MJX cost the engine saw, replay the k worst on CPU
-        from mjx_robust.systems.push.validate import mjx_outcomes
 
         out = mjx_outcomes(setup, pl, ys, batch=ys.shape[0])
         costs = cost_from_outcome(out, setup.episode.task)

@@ -22,6 +22,7 @@ from typing import Any
 
 from mjx_robust.config import override
 from mjx_robust.errors import ConfigError
+from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.push.control import ControllerConfig
 from mjx_robust.systems.push.cpu import CpuSettings
@@ -112,7 +113,6 @@ def make_push(params: PushParams | Mapping[str, Any] | None = None) -> PushSetup
 
 
 def make_problem(params: PushParams | Mapping[str, Any] | None = None):
-    from mjx_robust.problem import Problem
 
     params = push_params(params)
     setup = make_push(params)

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_robust.assets import LazyModule, model_path
+from mjx_robust.assets import LazyModule, import_mjx, model_path
 from mjx_robust.errors import ConfigError, ScenarioError
 
 mujoco = LazyModule("mujoco")  # imported when a model is built (see mjx_robust.assets.LazyModule)
@@ -195,7 +195,6 @@ class PushScene:
     """The compiled scene, its MJX copy and everything looked up once."""
 
     def __init__(self, config: SceneConfig | None = None):
-        from mjx_robust.assets import import_mjx
 
         mjx = import_mjx()
 

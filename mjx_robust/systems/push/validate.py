@@ -16,7 +16,9 @@ two outcomes.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import multiprocessing
 import os
 import time
 from typing import Any
@@ -110,8 +112,6 @@ def cpu_outcomes(
     workers = validation_workers(ys.shape[0]) if workers is None else max(1, int(workers))
     if workers == 1:
         return _cpu_outcomes_serial(setup, plans_by_design, ys, settings)
-    import concurrent.futures
-    import multiprocessing
 
     bounds = np.linspace(0, ys.shape[0], workers + 1).astype(int)
     ctx = multiprocessing.get_context("spawn")

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.recording import cost_colors
 from mjx_robust.systems.common import bernstein_basis, bezier_points
 from mjx_robust.systems.search.model import SearchEnv
 
@@ -30,8 +31,6 @@ def _arena_strip(env: SearchEnv) -> np.ndarray:
 
 def _draw_stage(stage: str, env: SearchEnv, design, failures) -> None:
     import rerun as rr
-
-    from mjx_robust.recording import cost_colors
 
     design = jnp.asarray(design)
     failures = jnp.asarray(failures)

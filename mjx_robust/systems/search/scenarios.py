@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from mjx_robust import priors
+from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.search.model import SearchEnv
 
@@ -75,8 +77,6 @@ SMOKE = {
 
 def make_problem(env: SearchEnv):
     """The :class:`~mjx_robust.Problem` of a search game: uniform priors over the arena."""
-    from mjx_robust import priors
-    from mjx_robust.problem import Problem
 
     lo, hi = env.bounds()
     sharp = float(env.prior_sharpness)

@@ -11,7 +11,7 @@ import dataclasses
 
 from mjx_robust.errors import ConfigError
 from mjx_robust.scenarios import ScenarioSpec
-from mjx_robust.systems.suite.scenes import CartpoleScene, WalkerScene
+from mjx_robust.systems.suite.scenes import CartpoleScene, WalkerScene, cartpole_system, walker_system
 
 __all__ = ["SCENARIOS", "CartpoleParams", "WalkerParams", "system_of"]
 
@@ -53,7 +53,6 @@ class WalkerParams:
 
 def system_of(params):
     """The :class:`~mjx_robust.mjx.MjxSystem` of a parameter set (built once per configuration)."""
-    from mjx_robust.systems.suite.scenes import cartpole_system, walker_system
 
     if isinstance(params, CartpoleParams):
         return cartpole_system(params.scene, params.physics_chunk)

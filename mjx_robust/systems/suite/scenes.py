@@ -36,7 +36,10 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import mjx as mrx
+from mjx_robust import priors
 from mjx_robust.errors import ConfigError
+from mjx_robust.priors import SmoothUniform
 
 __all__ = ["suite_xml", "CartpoleScene", "WalkerScene", "cartpole_system", "walker_system", "CAP"]
 
@@ -77,7 +80,6 @@ def no_energy(spec) -> None:
 
 
 def _uniform(lo, hi, sharpness):
-    from mjx_robust.priors import SmoothUniform
 
     return SmoothUniform(float(lo), float(hi), (), sharpness=sharpness)
 
@@ -159,8 +161,6 @@ def _peak(ratio_a, ratio_b):
 @functools.lru_cache(maxsize=4)
 def cartpole_system(scene: CartpoleScene, chunk: int = 16):
     """The cart-pole :class:`~mjx_robust.mjx.MjxSystem` of ``scene`` (built once per configuration)."""
-    from mjx_robust import mjx as mrx
-    from mjx_robust import priors
 
     path = suite_xml("cartpole")
 
@@ -237,8 +237,6 @@ _ANKLES = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 1.0], np.float32)
 @functools.lru_cache(maxsize=4)
 def walker_system(scene: WalkerScene, chunk: int = 16):
     """The standing walker's :class:`~mjx_robust.mjx.MjxSystem` (built once per configuration)."""
-    from mjx_robust import mjx as mrx
-    from mjx_robust import priors
 
     path = suite_xml("walker")
     u = functools.partial(_uniform, sharpness=scene.sharpness)

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from mjx_robust.recording import cost_colors
+
 __all__ = ["record"]
 
 
 def record(scenario, artifacts) -> None:
     """Points in the plane of the first two coordinates, failures coloured by cost."""
     import rerun as rr
-
-    from mjx_robust.recording import cost_colors
 
     cost = scenario.problem.value
     for stage, design, failures in (
