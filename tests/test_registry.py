@@ -87,8 +87,7 @@ def test_listing_imports_no_scenario_module_jax_or_mujoco_and_is_quick():
 
 
 def test_a_module_that_fails_to_import_is_an_error_that_names_it(monkeypatch):
-    broken = mr.scenarios.Listing("mjx_robust.systems.no_such_family", "broken", "never", (1, 1))
-    monkeypatch.setitem(mr.scenarios.BUILTIN, "broken-scenario", broken)
+    monkeypatch.setitem(mr.scenarios.BUILTIN, "broken-scenario", "mjx_robust.systems.no_such_family")
     with pytest.raises(ScenarioError, match="mjx_robust.systems.no_such_family"):
         mr.scenarios.spec("broken-scenario")
     with pytest.raises(ScenarioError, match="known scenarios: .*toy-gaussian"):
@@ -119,3 +118,18 @@ def test_overrides_are_typed_by_the_parameter_dataclass():
     assert pushed.objects.radius == (0.03, 0.05) and pushed.scene.timestep == 0.005 and pushed.cpu.timestep == 0.002
     with pytest.raises(ConfigError, match="radius"):
         override(mr.scenarios.spec("push-franka").params, {"objects.radius": "0.05,0.03"})  # low > high: the class's own check
+
+
+def test_a_recorder_or_validator_named_by_string_is_imported_when_used():
+    toy = mr.scenarios.spec("toy-gaussian")
+    assert isinstance(toy.record, mr.scenarios.LazyRef) and toy.record.target == "mjx_robust.systems.toy.record:record"
+    from mjx_robust.systems.toy.record import record
+
+    assert toy.record.resolve() is record
+    lazy = dataclasses.replace(toy, name="toy-lazy", validate="mjx_robust.systems.no_such_family.validate:validate")
+    with pytest.raises(ScenarioError, match="mjx_robust.systems.no_such_family.validate:validate failed to load"):
+        lazy.validate(None, None, "cpu", 1, 0)
+    with pytest.raises(ScenarioError, match="package.module:function"):
+        dataclasses.replace(toy, name="toy-bad", record="not a reference")
+    with pytest.raises(ScenarioError, match="record must be callable"):
+        dataclasses.replace(toy, name="toy-bad", record=3)

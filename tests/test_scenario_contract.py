@@ -13,6 +13,7 @@ import pytest
 
 import mjx_robust as mr
 from mjx_robust import runfolder as io
+from mjx_robust.builtin_listing import LISTING
 from mjx_robust.recording import entity_paths
 from mjx_robust.runner import run_scenario
 
@@ -28,12 +29,12 @@ def test_registry_is_not_empty_and_names_are_unique():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_listing_matches_the_built_scenario(name):
-    """What `mjx-robust list` shows without importing anything is what the scenario builds."""
-    entry = mr.scenarios.BUILTIN[name]
+    """What `mjx-robust list` shows without importing anything (generated from the spec) is what the scenario builds."""
+    entry = LISTING[name]
     spec = mr.scenarios.spec(name)
-    assert spec.description == entry.description and spec.failure == entry.failure
-    assert spec.dims is not None and tuple(spec.dims(spec.params)) == entry.dims
-    assert mr.scenarios.load(name).problem.dims() == entry.dims
+    assert spec.description == entry["description"] and spec.failure == entry["failure"]
+    assert spec.dims is not None and tuple(spec.dims(spec.params)) == (entry["dim_x"], entry["dim_y"])
+    assert mr.scenarios.load(name).problem.dims() == (entry["dim_x"], entry["dim_y"])
 
 
 @pytest.mark.parametrize("name", NAMES)

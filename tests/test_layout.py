@@ -1,0 +1,97 @@
+"""The package's layout: no import cycles, the run folder a leaf, ``mjx-robust list`` light, and the
+generated files (benchmarks/layout.md, mjx_robust/builtin_listing.py) in step with the source."""
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+import_graph = _script("import_graph")
+GRAPH = import_graph.analyse(ROOT)
+
+
+def test_the_analysis_sees_the_package():
+    assert {"mjx_robust.runfolder", "mjx_robust.engine", "mjx_robust.scenarios", "mjx_robust.systems.push.scenarios"} <= set(GRAPH.modules)
+    edges = GRAPH.module_edges()
+    assert "mjx_robust.engine" in edges["mjx_robust.runner"] and "mjx_robust.runfolder" in edges["mjx_robust.runner"]
+
+
+def test_the_analysis_finds_a_cycle_through_a_function_level_import(tmp_path):
+    """The check could fail: a cycle closed by an import inside a function is found."""
+    pkg = tmp_path / "mjx_robust"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from mjx_robust import b\n")
+    (pkg / "b.py").write_text("def f():\n    from mjx_robust.a import g\n")
+    graph = import_graph.analyse(tmp_path)
+    assert graph.cycles() == [["mjx_robust.a", "mjx_robust.b"]]
+    ((imp, why),) = graph.function_imports()
+    assert imp.importer == "mjx_robust.b" and imp.target == "mjx_robust.a" and why == "none"
+
+
+def test_no_import_cycles():
+    assert GRAPH.cycles() == []
+
+
+def test_runfolder_imports_only_leaf_helpers():
+    """The store reads and writes arrays and JSON: it imports nothing of the package but its errors
+    (at module level or inside a function), so nothing below it reaches back up."""
+    mine = {imp.target for imp in GRAPH.imports if imp.importer == "mjx_robust.runfolder" and imp.internal}
+    assert mine <= {"mjx_robust.errors"}, mine
+
+
+@pytest.mark.parametrize("argv", [["list"], ["list", "--json"], ["--help"], ["run", "--help"]])
+def test_list_and_help_import_neither_jax_nor_mujoco(argv):
+    """``python -m mjx_robust.cli list`` (and ``--help``) in a fresh process: JAX, MuJoCo and the families stay unloaded."""
+    code = (
+        "import runpy, sys\n"
+        f"sys.argv = ['mjx-robust', *{argv!r}]\n"
+        "try:\n"
+        "    runpy.run_module('mjx_robust.cli', run_name='__main__', alter_sys=True)\n"
+        "except SystemExit as exc:\n"
+        "    assert exc.code in (0, None), exc.code\n"
+        "print('loaded:' + ','.join(sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'mujoco') or m.startswith('mjx_robust.systems'))))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-800:]
+    assert proc.stdout.strip().splitlines()[-1] == "loaded:", proc.stdout[-500:]
+    if argv[0] == "list":
+        assert "toy-gaussian" in proc.stdout and "push-franka" in proc.stdout
+
+
+def test_every_family_is_reached_only_through_the_registry_map():
+    """The core imports no family at module level; families are loaded by name (the registry's map)."""
+    edges = GRAPH.module_edges()
+    core = [m for m in GRAPH.modules if not m.startswith("mjx_robust.systems")]
+    reach = {m: {t for t in edges[m] if t.startswith("mjx_robust.systems.") and t != "mjx_robust.systems.common"} for m in core}
+    assert not {m: r for m, r in reach.items() if r}
+
+
+def test_layout_md_is_what_the_script_writes():
+    assert (ROOT / "benchmarks" / "layout.md").read_text() == import_graph.markdown(GRAPH), (
+        "benchmarks/layout.md is out of date: python scripts/import_graph.py --out benchmarks/layout.md"
+    )
+
+
+@pytest.mark.slow
+def test_the_generated_listing_matches_the_specs():
+    """``mjx-robust list`` shows what each family's spec states (description, failure, dims)."""
+    from mjx_robust import builtin_listing, scenarios
+
+    assert sorted(builtin_listing.LISTING) == sorted(scenarios.BUILTIN)
+    assert (ROOT / "mjx_robust" / "builtin_listing.py").read_text() == scenarios.listing_source(), (
+        "mjx_robust/builtin_listing.py is out of date: python scripts/scenario_listing.py"
+    )
