@@ -462,7 +462,6 @@ def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, s
 
 
 def _write_recording(folder: RunFolder, scenario: Scenario, artifacts: Artifacts) -> None:
-
     with recording(folder.recording, application_id="mjx_robust"):
         scenario.record(artifacts)
 
@@ -975,7 +974,6 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _observed_failure_modes(scenario: Scenario, folder: RunFolder, design, key, n: int, batch: int, spec, failed) -> dict[str, Any]:
-
     problem = scenario.problem
     batch = max(1, int(batch))
     artifacts = folder.artifacts(problem)

@@ -125,7 +125,6 @@ def load_model(model: Any, edit: Callable | None = None):
 
 
 def _put_model(mj_model, where: str):
-
     mjx = import_mjx()
     try:
         return mjx, mjx.put_model(mj_model)
@@ -469,7 +468,6 @@ def _np_set(arr, index, v):
 
 
 def _mjx():
-
     return import_mjx()
 
 

@@ -79,7 +79,6 @@ def initial_conditions(y, params: F16Params):
 
 
 def make_problem(params: F16Params):
-
     sim, pol, gcas = params.sim, params.policy, params.gcas
     failure_prior = priors.Normal(0.0, 1.0, shape=(5,)) if params.whiten_failures else priors.Normal(Y_LOC, Y_SCALE)
 

@@ -80,7 +80,6 @@ SMOKE = {
 
 
 def make_problem(env: FormationEnv):
-
     return Problem(
         cost=env.cost,
         design_prior=env.design_prior(),

@@ -88,7 +88,6 @@ def case_data(name: str) -> dict:
 
 @lru_cache(maxsize=8)
 def _network(name: str):
-
     return load_case(case_data(name), name=name)
 
 
@@ -112,7 +111,6 @@ def dispatch_problem(params: GridParams):
 
 
 def make_problem(params: GridParams):
-
     dispatch = dispatch_problem(params)
     net = dispatch.network
     level = dispatch.max_generation_cost() + dispatch.penalty * params.failure_violation

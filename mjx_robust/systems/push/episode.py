@@ -114,7 +114,6 @@ class PushEpisode:
     """
 
     def __init__(self, scene: PushScene, controller: ControllerConfig | None = None, task: TaskConfig | None = None):
-
         mjx = import_mjx()
 
         self.scene = scene

@@ -113,7 +113,6 @@ def make_push(params: PushParams | Mapping[str, Any] | None = None) -> PushSetup
 
 
 def make_problem(params: PushParams | Mapping[str, Any] | None = None):
-
     params = push_params(params)
     setup = make_push(params)
     return Problem(

@@ -195,7 +195,6 @@ class PushScene:
     """The compiled scene, its MJX copy and everything looked up once."""
 
     def __init__(self, config: SceneConfig | None = None):
-
         mjx = import_mjx()
 
         self.config = config or SceneConfig()

@@ -80,7 +80,6 @@ def no_energy(spec) -> None:
 
 
 def _uniform(lo, hi, sharpness):
-
     return SmoothUniform(float(lo), float(hi), (), sharpness=sharpness)
 
 
