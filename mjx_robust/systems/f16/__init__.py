@@ -5,7 +5,8 @@
 * :mod:`~mjx_robust.systems.f16.policy`: the design, a gated neural residual on the GCAS.
 * :mod:`~mjx_robust.systems.f16.sim`: simulation with early stop (forward Euler at 0.01 s by default, as the
   reference code; RK4 on request), and the paper's cost.
-* :mod:`~mjx_robust.systems.f16.scenarios`: the ``f16-gcas`` scenario (:class:`F16Params`);
+* :mod:`~mjx_robust.systems.f16.setup`: the parameters (:class:`F16Params`) and the problem;
+  :mod:`~mjx_robust.systems.f16.scenarios`: the ``f16-gcas`` scenario;
   :mod:`~mjx_robust.systems.f16.record`: its rerun drawing.
 """
 

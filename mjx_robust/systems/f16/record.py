@@ -10,7 +10,7 @@ from mjx_robust.recording import cost_colors
 from mjx_robust.systems.f16 import control
 from mjx_robust.systems.f16 import policy as policy_mod
 from mjx_robust.systems.f16 import sim as sim_mod
-from mjx_robust.systems.f16.scenarios import initial_conditions
+from mjx_robust.systems.f16.setup import initial_conditions
 
 __all__ = ["record"]
 

@@ -2,6 +2,7 @@
 
 * :mod:`~mjx_robust.systems.formation.model`: the drones, the wind MLP, the comm graph and the
   cost (:class:`FormationEnv`, which is also the scenarios' parameters);
-* :mod:`~mjx_robust.systems.formation.scenarios`: the registered scenarios and their problem;
+* :mod:`~mjx_robust.systems.formation.setup`: the problem of a parameter set;
+* :mod:`~mjx_robust.systems.formation.scenarios`: the registered scenarios;
 * :mod:`~mjx_robust.systems.formation.record`: the rerun drawing.
 """

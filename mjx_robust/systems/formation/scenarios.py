@@ -38,9 +38,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.formation.model import FormationEnv
+from mjx_robust.systems.formation.setup import make_problem
 
 __all__ = ["SCENARIOS", "make_problem", "RUN", "SMOKE"]
 
@@ -77,16 +77,6 @@ SMOKE = {
     "stress_samples": 64,
     "stress_batch": 64,
 }
-
-
-def make_problem(env: FormationEnv):
-    return Problem(
-        cost=env.cost,
-        design_prior=env.design_prior(),
-        failure_prior=env.failure_prior(),
-        failure_level=float(env.failure_level),
-        name=f"formation-{env.n}",
-    )
 
 
 def _signature(scenario):

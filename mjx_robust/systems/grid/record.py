@@ -9,7 +9,7 @@ import numpy as np
 from mjx_robust.recording import cost_colors
 from mjx_robust.systems.grid.dispatch import DispatchProblem
 from mjx_robust.systems.grid.layout import spring_layout
-from mjx_robust.systems.grid.scenarios import dispatch_problem
+from mjx_robust.systems.grid.setup import dispatch_problem
 
 __all__ = ["record"]
 

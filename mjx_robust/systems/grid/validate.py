@@ -10,7 +10,7 @@ import numpy as np
 
 from mjx_robust.errors import ConfigError
 from mjx_robust.systems.grid.reference import reference_evaluation
-from mjx_robust.systems.grid.scenarios import case_data, dispatch_problem
+from mjx_robust.systems.grid.setup import case_data, dispatch_problem
 
 __all__ = ["validate"]
 

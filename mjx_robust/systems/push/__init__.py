@@ -9,7 +9,8 @@ Modules:
 * :mod:`~mjx_robust.systems.push.episode`: the MJX episode, its outcome and cost, and exact gradients
   (forward mode through the physics inside a ``custom_vjp``);
 * :mod:`~mjx_robust.systems.push.policy`: the planning MLP (the design) and the object prior;
-* :mod:`~mjx_robust.systems.push.problem`: the scenario's parameters and :class:`~mjx_robust.Problem`;
+* :mod:`~mjx_robust.systems.push.setup`: the scenario's parameters, set-up and :class:`~mjx_robust.Problem`;
+* :mod:`~mjx_robust.systems.push.scenarios`: the registered scenario;
 * :mod:`~mjx_robust.systems.push.cpu`: the same episode on CPU MuJoCo;
 * :mod:`~mjx_robust.systems.push.validate`: ``mjx-robust validate --backend cpu``;
 * :mod:`~mjx_robust.systems.push.record`: the rerun drawing of episodes.

@@ -24,8 +24,8 @@ import numpy as np
 from mjx_robust.recording import cost_colors
 from mjx_robust.systems.push.cpu import CpuSettings, cpu_model, run_cpu_episode
 from mjx_robust.systems.push.episode import OUTCOMES, classify, cost_from_outcome
-from mjx_robust.systems.push.scenarios import PushSetup, make_push
 from mjx_robust.systems.push.scene import ObjectParams
+from mjx_robust.systems.push.setup import PushSetup, make_push
 from mjx_robust.systems.push.validate import mjx_outcomes, plans
 
 __all__ = ["record", "log_episode"]

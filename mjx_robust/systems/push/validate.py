@@ -31,8 +31,8 @@ from mjx_robust.errors import ConfigError
 from mjx_robust.stress import wilson_interval
 from mjx_robust.systems.push.cpu import CpuSettings, cpu_model, run_cpu_episode
 from mjx_robust.systems.push.episode import OUTCOMES, Outcome, classify, cost_from_outcome
-from mjx_robust.systems.push.scenarios import PushSetup, make_push
 from mjx_robust.systems.push.scene import ObjectParams
+from mjx_robust.systems.push.setup import PushSetup, make_push
 
 __all__ = ["VALIDATION_KEY_SALT", "validate", "validate_designs", "batched_episode", "mjx_outcomes", "cpu_outcomes", "compare"]
 

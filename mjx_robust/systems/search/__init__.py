@@ -2,6 +2,7 @@
 
 * :mod:`~mjx_robust.systems.search.model`: the game (:class:`SearchEnv`, its parameters,
   rollout and cost);
-* :mod:`~mjx_robust.systems.search.scenarios`: the registered scenarios and their problem;
+* :mod:`~mjx_robust.systems.search.setup`: the problem of a parameter set;
+* :mod:`~mjx_robust.systems.search.scenarios`: the registered scenarios;
 * :mod:`~mjx_robust.systems.search.record`: the rerun drawing of seekers and predicted hiders.
 """

@@ -41,10 +41,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from mjx_robust import priors
-from mjx_robust.problem import Problem
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.search.model import SearchEnv
+from mjx_robust.systems.search.setup import dims, make_problem
 
 __all__ = ["SCENARIOS", "make_problem", "RUN", "SMOKE"]
 
@@ -75,23 +74,6 @@ SMOKE = {
 }
 
 
-def make_problem(env: SearchEnv):
-    """The :class:`~mjx_robust.Problem` of a search game: uniform priors over the arena."""
-
-    lo, hi = env.bounds()
-    sharp = float(env.prior_sharpness)
-    return Problem(
-        cost=env.cost_and_outputs,
-        has_aux=True,
-        failure_fn=env.failure_margin,
-        surrogate_fn=env.soft_failure_margin,
-        design_prior=priors.SmoothUniform(lo, hi, shape=(env.n_seek, env.n_control, 2), sharpness=sharp),
-        failure_prior=priors.SmoothUniform(lo, hi, shape=(env.n_hide, env.n_control, 2), sharpness=sharp),
-        failure_level=float(env.failure_level),
-        name=f"search-{env.n_seek}v{env.n_hide}",
-    )
-
-
 def _signature(scenario):
     """Which hiders escape: 1 for a hider whose smooth closest approach to every seeker stays beyond the sensing range."""
     env = scenario.params
@@ -101,10 +83,6 @@ def _signature(scenario):
         return (env.rollout(x, y).margins > 0).astype("int32")
 
     return label
-
-
-def _dims(env: SearchEnv) -> tuple[int, int]:
-    return env.n_seek * env.n_control * 2, env.n_hide * env.n_control * 2
 
 
 FAILURE = "some hider escapes: its closest approach to every seeker exceeds the sensing range r"
@@ -117,7 +95,7 @@ def _spec(name: str, description: str, **params) -> ScenarioSpec:
         failure=FAILURE,
         params=dataclasses.replace(SearchEnv(), **params),
         make_problem=make_problem,
-        dims=_dims,
+        dims=dims,
         run=dict(RUN),
         record="mjx_robust.systems.search.record:record",
         smoke=dict(SMOKE),

@@ -8,6 +8,6 @@ __all__ = ["record"]
 def record(scenario, artifacts) -> None:
     """The worst ``record_episodes`` predicted failures before and after repair, replayed on CPU MuJoCo."""
     from mjx_robust.mjx.record import record_designs
-    from mjx_robust.systems.suite.scenarios import system_of
+    from mjx_robust.systems.suite.setup import system_of
 
     record_designs(system_of(scenario.params), artifacts, int(scenario.params.record_episodes))

@@ -13,7 +13,7 @@ __all__ = ["validate"]
 
 def validate(scenario, artifacts, backend: str, samples: int, seed: int) -> dict:
     from mjx_robust.mjx.cpu import validate_designs
-    from mjx_robust.systems.suite.scenarios import system_of
+    from mjx_robust.systems.suite.setup import system_of
 
     if backend != "cpu":
         raise ConfigError(f"{scenario.name}: validation back end must be 'cpu' (MuJoCo's C library); got {backend!r}")
