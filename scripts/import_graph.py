@@ -120,10 +120,12 @@ class Graph:
 
     def function_imports(self) -> list[tuple[Import, str]]:
         """Every import inside a function, with the reason it stays there (``none`` if it has none)."""
-        rows = []
+        rows, seen = [], set()
         for imp in self.imports:
-            if imp.function is None:
+            key = (imp.importer, imp.function, imp.target)
+            if imp.function is None or key in seen:  # one row per (module, function, target)
                 continue
+            seen.add(key)
             rows.append((imp, self.reason(imp)))
         return rows
 
@@ -292,15 +294,17 @@ def markdown(graph: Graph) -> str:
     lines += [
         "## Imports inside functions",
         "",
-        "Each stays inside its function only to keep `mjx-robust list` and `--help` from loading",
-        "JAX and MuJoCo: it loads a scenario family lazily, or a heavy package that its module does",
-        "not load already.",
+        "The one accepted reason for an import to stay inside its function is keeping `mjx-robust list`",
+        "and `--help` from loading JAX and MuJoCo: it loads a scenario family lazily, or a heavy package",
+        "that its module does not load already (rerun is optional besides: the GPU machines run",
+        "without it, `--no-record`). A row whose reason is `none` has no such reason: it",
+        "should move to module level.",
         "",
-        "| module | line | function | imports | reason |",
-        "|---|---|---|---|---|",
+        "| module | function | imports | reason |",
+        "|---|---|---|---|",
     ]
-    for imp, why in sorted(rows, key=lambda r: (r[0].importer, r[0].line, r[0].target)):
-        lines.append(f"| {_short(imp.importer)} | {imp.line} | {imp.function} | {_short(imp.target)} | {why} |")
+    for imp, why in sorted(rows, key=lambda r: (r[0].importer, r[0].function, r[0].target)):
+        lines.append(f"| {_short(imp.importer)} | {imp.function} | {_short(imp.target)} | {why} |")
     return "\n".join(lines) + "\n"
 
 

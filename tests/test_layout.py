@@ -46,11 +46,19 @@ def test_no_import_cycles():
     assert GRAPH.cycles() == []
 
 
+def _internal(module):
+    return {imp.target for imp in GRAPH.imports if imp.importer == module and imp.internal}
+
+
 def test_runfolder_imports_only_leaf_helpers():
-    """The store reads and writes arrays and JSON: it imports nothing of the package but its errors
-    (at module level or inside a function), so nothing below it reaches back up."""
-    mine = {imp.target for imp in GRAPH.imports if imp.importer == "mjx_robust.runfolder" and imp.internal}
-    assert mine <= {"mjx_robust.errors"}, mine
+    """The store reads and writes arrays and JSON: it imports (at module level or inside a function)
+    only leaf helpers of the package -- the errors, or a format helper that itself imports nothing
+    of the package but the errors -- so nothing below it reaches back up to the engine or the registry."""
+    mine = _internal("mjx_robust.runfolder")
+    assert "mjx_robust.errors" in mine
+    not_leaves = {m for m in mine if not _internal(m) <= {"mjx_robust.errors"}}
+    assert not not_leaves, not_leaves
+    assert not mine & {"mjx_robust.engine", "mjx_robust.scenarios", "mjx_robust.runner", "mjx_robust.recording", "mjx_robust.sharding"}
 
 
 @pytest.mark.parametrize("argv", [["list"], ["list", "--json"], ["--help"], ["run", "--help"]])

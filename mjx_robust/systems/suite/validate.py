@@ -7,14 +7,13 @@ The run's initial and repaired designs against the same fresh samples, on MJX an
 from __future__ import annotations
 
 from mjx_robust.errors import ConfigError
+from mjx_robust.mjx.cpu import validate_designs
+from mjx_robust.systems.suite.setup import system_of
 
 __all__ = ["validate"]
 
 
 def validate(scenario, artifacts, backend: str, samples: int, seed: int) -> dict:
-    from mjx_robust.mjx.cpu import validate_designs
-    from mjx_robust.systems.suite.setup import system_of
-
     if backend != "cpu":
         raise ConfigError(f"{scenario.name}: validation back end must be 'cpu' (MuJoCo's C library); got {backend!r}")
     designs = {"initial": artifacts.initial_design, "repaired": artifacts.design}
