@@ -38,8 +38,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from mjx_robust.scenarios import ScenarioSpec, listed
+from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.formation.model import FormationEnv
+from mjx_robust.systems.formation.setup import make_problem
 
 __all__ = ["SCENARIOS", "make_problem", "RUN", "SMOKE"]
 
@@ -78,18 +79,6 @@ SMOKE = {
 }
 
 
-def make_problem(env: FormationEnv):
-    from mjx_robust.problem import Problem
-
-    return Problem(
-        cost=env.cost,
-        design_prior=env.design_prior(),
-        failure_prior=env.failure_prior(),
-        failure_level=float(env.failure_level),
-        name=f"formation-{env.n}",
-    )
-
-
 def _signature(scenario):
     """Which communication links are out: 1 for a pair of drones whose link state is < 0 (strength below half)."""
     del scenario
@@ -101,21 +90,17 @@ def _signature(scenario):
     return label
 
 
-def _record(scenario, artifacts) -> None:
-    from mjx_robust.systems.formation.record import record
-
-    record(scenario, artifacts)
-
-
 def _spec(name: str, **params) -> ScenarioSpec:
+    n = dataclasses.replace(FormationEnv(), **params).n
     return ScenarioSpec(
         name=name,
-        **listed(name),
+        description=f"{n} drones fly to a goal in an MLP wind field, keeping lambda_2 of their comm graph up",
+        failure="J >= 20: the comm graph's lambda_2 collapses or the goal is missed",
         params=dataclasses.replace(FormationEnv(), **params),
         make_problem=make_problem,
         dims=FormationEnv.dims,
         run=dict(RUN),
-        record=_record,
+        record="mjx_robust.systems.formation.record:record",
         smoke=dict(SMOKE),
         signature=_signature,
     )

@@ -6,9 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust.recording import cost_colors
 from mjx_robust.systems.grid.dispatch import DispatchProblem
 from mjx_robust.systems.grid.layout import spring_layout
-from mjx_robust.systems.grid.scenarios import dispatch_problem
+from mjx_robust.systems.grid.setup import dispatch_problem
 
 __all__ = ["record"]
 
@@ -34,8 +35,6 @@ def _snapshot_fn(dispatch: DispatchProblem):
 
 def _draw(prefix: str, dispatch: DispatchProblem, snapshot, pos: np.ndarray, x, y, label: str) -> None:
     import rerun as rr
-
-    from mjx_robust.recording import cost_colors
 
     net = dispatch.network
     ones = np.ones(net.n_line, dtype=np.float32)

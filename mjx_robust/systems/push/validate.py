@@ -16,7 +16,9 @@ two outcomes.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import multiprocessing
 import os
 import time
 from typing import Any
@@ -29,8 +31,8 @@ from mjx_robust.errors import ConfigError
 from mjx_robust.stress import wilson_interval
 from mjx_robust.systems.push.cpu import CpuSettings, cpu_model, run_cpu_episode
 from mjx_robust.systems.push.episode import OUTCOMES, Outcome, classify, cost_from_outcome
-from mjx_robust.systems.push.scenarios import PushSetup, make_push
 from mjx_robust.systems.push.scene import ObjectParams
+from mjx_robust.systems.push.setup import PushSetup, make_push
 
 __all__ = ["VALIDATION_KEY_SALT", "validate", "validate_designs", "batched_episode", "mjx_outcomes", "cpu_outcomes", "compare"]
 
@@ -110,8 +112,6 @@ def cpu_outcomes(
     workers = validation_workers(ys.shape[0]) if workers is None else max(1, int(workers))
     if workers == 1:
         return _cpu_outcomes_serial(setup, plans_by_design, ys, settings)
-    import concurrent.futures
-    import multiprocessing
 
     bounds = np.linspace(0, ys.shape[0], workers + 1).astype(int)
     ctx = multiprocessing.get_context("spawn")
