@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib
+import io
+import sys
 from pathlib import Path
+
+from mjx_robust.errors import MjxRobustError
 
 __all__ = ["models_dir", "model_path", "import_mjx", "LazyModule"]
 
@@ -21,17 +27,11 @@ class LazyModule:
         self._name = name
 
     def __getattr__(self, attr: str):
-        import importlib
-
         return getattr(importlib.import_module(self._name), attr)
 
 
 def import_mjx():
     """``mujoco.mjx``, imported without its "Failed to import warp" lines on stdout."""
-    import contextlib
-    import io
-    import sys
-
     if "mujoco.mjx" in sys.modules:
         return sys.modules["mujoco.mjx"]
     buf = io.StringIO()
@@ -59,7 +59,5 @@ def models_dir() -> Path:
 def model_path(name: str) -> Path:
     path = models_dir() / name
     if not path.exists():
-        from mjx_robust.errors import MjxRobustError
-
         raise MjxRobustError(f"model file {name!r} not found in {models_dir()}")
     return path

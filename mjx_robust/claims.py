@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from mjx_robust.config import paper_settings
+
 __all__ = [
     "ALPHA",
     "MIN_SEEDS",
@@ -720,8 +722,6 @@ def _norm(key: str, value: Any) -> Any:
 def settings_variant(record) -> str:
     """Which repair settings a run used, as a label: ``paper settings`` when its config has every value
     of :func:`mjx_robust.config.paper_settings`, else the values where it departs from them."""
-    from mjx_robust.config import paper_settings
-
     cfg = _config(record)
     paper = paper_settings()
     if not cfg:

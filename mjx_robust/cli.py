@@ -29,6 +29,11 @@ import os
 import sys
 from collections.abc import Sequence
 
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from mjx_robust import scenarios, xla_cpu
+from mjx_robust.claims import PAPER_SCENARIOS
 from mjx_robust.config import ESTIMATE_BUDGET, METHODS, STRESS_SAMPLES, config_defaults, matrix_defaults
 from mjx_robust.errors import MjxRobustError
 
@@ -56,8 +61,6 @@ def parse_sets(items: Sequence[str]) -> dict[str, str]:
 
 
 def _cmd_list(args) -> int:
-    from mjx_robust import scenarios
-
     rows = scenarios.listings()  # imports no scenario module, no JAX, no MuJoCo
     if args.json:
         print(json.dumps(rows, indent=2))
@@ -134,7 +137,6 @@ def _g(record, key: str, fmt: str = ".4g") -> str:
 def _cmd_stress(args) -> int:
     import jax
 
-    from mjx_robust.errors import MjxRobustError
     from mjx_robust.runner import stress_test_run
 
     try:
@@ -267,7 +269,6 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from mjx_robust.claims import PAPER_SCENARIOS
     from mjx_robust.experiments import collect, expected_runs, markdown_report
     from mjx_robust.runfolder import atomic_write_bytes, check_output_path, read_json
 
@@ -345,9 +346,6 @@ class _progress_bar:
     """Rounds with the current test cost (rich), on stderr."""
 
     def __init__(self, name: str):
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
         self._progress = Progress(
             TextColumn(f"[bold]{name}[/]"),
             BarColumn(),
@@ -541,8 +539,6 @@ def _add_distributed(p: argparse.ArgumentParser) -> None:
 
 
 def _maybe_distributed(args) -> None:
-    import os
-
     wanted = getattr(args, "coordinator", None) or getattr(args, "num_processes", None) or os.environ.get("MJX_ROBUST_COORDINATOR")
     if wanted:
         from mjx_robust.sharding import initialize_distributed
@@ -551,16 +547,12 @@ def _maybe_distributed(args) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from mjx_robust import xla_cpu
-
     xla_cpu.apply()  # CPU work-arounds, before JAX starts its backend (see mjx_robust/xla_cpu.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         if getattr(args, "imports", None) is not None or "MJX_ROBUST_IMPORT" in os.environ:
-            from mjx_robust.scenarios import import_plugins
-
-            import_plugins(args.imports or [])
+            scenarios.import_plugins(args.imports or [])
         _maybe_distributed(args)
         return int(args.func(args) or 0)
     except MjxRobustError as exc:

@@ -38,6 +38,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from mjx_robust.errors import ConfigError, ProblemError
+from mjx_robust.priors import missing_standard_map
 
 __all__ = ["Clustering", "Mode", "Modes", "cluster", "find_modes", "map_in_batches", "share_standard_errors", "signature_key", "EVAL_BATCH"]
 
@@ -342,8 +343,6 @@ class Modes:
 
 
 def _has_map(prior) -> bool:
-    from mjx_robust.priors import missing_standard_map
-
     return prior is not None and not missing_standard_map(prior)
 
 

@@ -27,9 +27,11 @@ import numpy as np
 
 from mjx_robust import runfolder as io
 from mjx_robust import sharding
+from mjx_robust.config import parse_value
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState, RunResult
 from mjx_robust.errors import ConfigError, RunDirError, ScenarioError
 from mjx_robust.estimate import METHODS, estimate
+from mjx_robust.estimate.model import option_kind
 from mjx_robust.modes import find_modes, map_in_batches, signature_key
 from mjx_robust.priors import missing_standard_map
 from mjx_robust.recording import recording
@@ -640,9 +642,6 @@ def parse_estimate_options(options: Mapping[str, Any]) -> dict[str, Any]:
     """``--set key=value`` estimator options, each read as the type the estimators give it
     (:func:`mjx_robust.config.parse_value`); ``none`` is None. A string that does not read as its
     type, or a name no estimator takes, is kept as given: the estimator's checks say what is wrong."""
-    from mjx_robust.config import parse_value
-    from mjx_robust.estimate.model import option_kind
-
     out: dict[str, Any] = {}
     for key, value in options.items():
         kind = option_kind(key)

@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 __all__ = [
     "SamplerState",
@@ -343,8 +344,6 @@ class LangevinSampler(NamedTuple):
 
 def _gaussian_like(key: jax.Array, position: PyTree) -> PyTree:
     """Standard normal noise shaped like ``position``, drawn as blackjax's ``generate_gaussian_noise`` draws it."""
-    from jax.flatten_util import ravel_pytree
-
     flat, unravel = ravel_pytree(position)
     return unravel(jax.random.normal(key, shape=flat.shape, dtype=flat.dtype))
 

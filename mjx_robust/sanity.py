@@ -28,7 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import scenarios
 from mjx_robust.config import STRESS_SAMPLES
+from mjx_robust.engine import Engine
+from mjx_robust.errors import ConfigError
 from mjx_robust.stress import QUANTILES, stress_costs, wilson_interval
 
 __all__ = ["sanity", "BAND", "FD_STEPS", "initial_design", "gradient_check"]
@@ -40,8 +43,6 @@ SANITY_KEY_SALT = 0x5A17
 
 def initial_design(scenario, seed: int = 0):
     """The design ``mjx-robust run`` starts from for ``seed`` (host arrays)."""
-    from mjx_robust.engine import Engine
-
     engine = Engine(scenario.problem, scenario.config.replace(devices="1"))
     state = engine.init(jax.random.key(seed))  # its kept design is the run's design "before repair"
     return jax.tree.map(lambda leaf: np.asarray(leaf[0]), state.kept_design)
@@ -129,9 +130,6 @@ def sanity(
     ``design`` replaces the run's initial design (e.g. a case's own dispatch); ``design_label``
     names it in the row.
     """
-    from mjx_robust import scenarios
-    from mjx_robust.errors import ConfigError
-
     if n < 1 or grad_points < 0:
         raise ConfigError(f"sanity: n must be >= 1 and grad_points >= 0; got n={n}, grad_points={grad_points}")
     t0 = time.perf_counter()

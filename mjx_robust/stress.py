@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import sharding as shard_lib
 from mjx_robust.config import STRESS_SAMPLES
 from mjx_robust.estimate.intervals import wilson_interval
 from mjx_robust.problem import Problem
@@ -54,8 +55,6 @@ def stress_costs(
         count = sharding.mesh.size
         batch = int(math.ceil(batch / count) * count)
     fn = _batch_fn(problem, batch, sharding)
-    from mjx_robust import sharding as shard_lib
-
     if sharding is not None:
         design = shard_lib.put_replicated(design, sharding.mesh)
     costs, failed = [], []

@@ -46,6 +46,38 @@ def test_no_import_cycles():
     assert GRAPH.cycles() == []
 
 
+def _function_import_rows(text):
+    """The rows (module, function, imports, reason) of the table "Imports inside functions" of a layout page."""
+    section = text.split("## Imports inside functions", 1)[1]
+    cells = [[c.strip() for c in line.strip().strip("|").split("|")] for line in section.splitlines() if line.startswith("| ")]
+    assert cells and cells[0] == ["module", "function", "imports", "reason"], cells[:1]
+    return cells[1:]
+
+
+def test_every_function_level_import_has_a_reason():
+    """An import stays inside a function only to keep ``mjx-robust list`` and ``--help`` free of JAX and
+    MuJoCo (a lazy family, or a heavy package its module does not load already); any other moves to module level."""
+    unexplained = [
+        f"{imp.importer}:{imp.line} ({imp.function}) imports {imp.target}" for imp, why in GRAPH.function_imports() if why == "none"
+    ]
+    assert not unexplained, unexplained
+    rows = _function_import_rows((ROOT / "benchmarks" / "layout.md").read_text())
+    assert len(rows) == len(GRAPH.function_imports())
+    assert not [r for r in rows if r[3] == "none"]
+    assert all(r[3].startswith(("lazy family: ", "lazy heavy package: ")) for r in rows), [r for r in rows if not r[3].startswith("lazy ")]
+
+
+def test_a_function_level_import_without_a_reason_is_reported(tmp_path):
+    """The check could fail: a light import inside a function gets the reason ``none`` in the table."""
+    pkg = tmp_path / "mjx_robust"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "errors.py").write_text("")
+    (pkg / "a.py").write_text("import jax\n\ndef f():\n    import os\n    import scipy\n    from mjx_robust.errors import E\n")
+    rows = _function_import_rows(import_graph.markdown(import_graph.analyse(tmp_path)))
+    assert rows == [["a", "f", "errors", "none"], ["a", "f", "os", "none"], ["a", "f", "scipy", "lazy heavy package: scipy"]]
+
+
 def _internal(module):
     return {imp.target for imp in GRAPH.imports if imp.importer == module and imp.internal}
 

@@ -92,6 +92,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from mjx_robust import sharding as shard_lib
 from mjx_robust.config import ESTIMATE_BUDGET
 from mjx_robust.errors import ConfigError
 from mjx_robust.estimate.importance import ImportanceProposal, _is_setup, _is_summary, fit_proposal
@@ -212,8 +213,6 @@ def _compiled(core: Callable, what: tuple, args: tuple, batched: bool):
 def _place_design(design, sharding):
     if sharding is None:
         return design
-    from mjx_robust import sharding as shard_lib
-
     return shard_lib.put_replicated(design, sharding.mesh)
 
 
@@ -257,8 +256,6 @@ def estimate(
     t1 = time.perf_counter()
     raw = jax.block_until_ready(compiled(design, key, *extra))
     wall = time.perf_counter() - t1
-    from mjx_robust import sharding as shard_lib
-
     raw = shard_lib.to_host(raw)
     summary = _summary(method, raw, budget, opts)
     return _make_estimate(method, summary, raw, budget, wall, t1 - t0, with_samples=True)
@@ -294,8 +291,6 @@ def estimate_repeats(
     t1 = time.perf_counter()
     raw = jax.block_until_ready(compiled(design, keys, *extra))
     wall = (time.perf_counter() - t1) / repeats
-    from mjx_robust import sharding as shard_lib
-
     raw = shard_lib.to_host(raw)
     out = []
     for r in range(int(repeats)):

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import modes as modes_lib
 from mjx_robust.errors import ConfigError, ProblemError
 from mjx_robust.estimate.intervals import Z95, clopper_pearson_interval, lognormal_interval
 from mjx_robust.estimate.model import _constrain, _Model
@@ -70,8 +71,6 @@ def fit_proposal(
     design-point proposal, whose relative variance does not grow with ``d``; ``tr(S) / d``
     above 1 widens it for failure sets that surround the origin (e.g. ``|y| >= r``).
     """
-    from mjx_robust import modes as modes_lib
-
     z = np.asarray(z, dtype=np.float64)
     if z.ndim != 2 or z.shape[0] < 1:
         raise ProblemError(f"is: the predicted failures must be a non-empty batch of samples; got shape {z.shape}")

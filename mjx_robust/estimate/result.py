@@ -10,6 +10,7 @@ import numpy as np
 
 from mjx_robust.errors import ProblemError
 from mjx_robust.jsonio import to_json
+from mjx_robust.modes import find_modes
 
 __all__ = ["Estimate"]
 
@@ -103,8 +104,6 @@ class Estimate:
         """The failure modes among :attr:`failures` (:func:`mjx_robust.modes.find_modes`, with
         this estimate's costs, weights and ancestor groups; pass the problem's failure prior
         to cluster in its standard coordinates)."""
-        from mjx_robust.modes import find_modes
-
         if self.failures is None or self.n_failures == 0:
             raise ProblemError(f"{self.method}: this estimate kept no failure samples to group into modes")
         return find_modes(

@@ -10,6 +10,7 @@ distance pass in blocks of time steps.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -54,8 +55,6 @@ def uncovered_fraction(env: Any, control_points: Any, spacing: float = 0.05, blo
 
 def env_from_params(params: Mapping[str, Any]):
     """The :class:`SearchEnv` of a run's recorded parameters (``summary.json``'s ``params``)."""
-    import dataclasses
-
     from mjx_robust.systems.search.model import SearchEnv
 
     known = {f.name for f in dataclasses.fields(SearchEnv)}
