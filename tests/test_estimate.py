@@ -12,7 +12,7 @@ Every statistical claim is checked over 100 independent repeats run in one compi
 * **Accuracy** (P = 1e-6, d = 100, at most 1e5 simulator calls): the mean relative error
   over the 100 repeats must be <= 20 %. With these configurations it is about 3 % (``is``),
   10 % (``smc``) and 12-15 % (``subset``), and the mean of 100 absolute errors has a
-  standard error of about 0.1 x the relative standard deviation (<= 1.5 %): the bound is
+  standard error of about 0.1 x the relative standard deviation (<= 1.6 %): the bound is
   about 4 standard errors away or more.
 
 Cells (d = 100): ``a . y >= t`` at P = 1e-6 and the chi-square tail ``|y|^2 >= r^2`` at
@@ -123,7 +123,7 @@ def test_smc_covers_the_low_dimensional_chi_square_tail():
     1,200 repeats (4 keys x 300; per key 0.87 to 0.93), mean relative error 0.09, bias -2 %
     (500 particles, 5 moves, 33,000 calls; 0.915 with 1,000 particles). So this cell gets 300
     repeats and a floor of 0.85: at a true 0.90 it fails with probability 0.2 % (binomial),
-    while an estimator that covers 80 % passes with probability 1.5 %.
+    while an estimator that covers 80 % passes with probability 1.6 %.
     """
     problem = rare.rare_event_problem(2)
     design, p_true = rare.sphere_design(2, 1e-8)
