@@ -202,26 +202,26 @@ def untested(where: str, condition: str, why: str) -> Part:
     return Part(where, condition, "untested", None, why, 0, 0)
 
 
-def _all(parts: Sequence[Part]) -> str:
+def _join(parts: Sequence[Part], decisive: str, needed: str) -> str:
+    """``untested`` when nothing was tested; ``decisive`` if any part is; ``needed`` if every part is; else inconclusive."""
     vs = [p.verdict for p in parts]
     if not vs or all(v == "untested" for v in vs):
         return "untested"
-    if "refuted" in vs:
-        return "refuted"
-    if all(v == "reproduced" for v in vs):
-        return "reproduced"
+    if decisive in vs:
+        return decisive
+    if all(v == needed for v in vs):
+        return needed
     return "inconclusive"
+
+
+def _all(parts: Sequence[Part]) -> str:
+    """Every part must hold: one refuted part refutes the claim."""
+    return _join(parts, decisive="refuted", needed="reproduced")
 
 
 def _any(parts: Sequence[Part]) -> str:
-    vs = [p.verdict for p in parts]
-    if not vs or all(v == "untested" for v in vs):
-        return "untested"
-    if "reproduced" in vs:
-        return "reproduced"
-    if all(v == "refuted" for v in vs):
-        return "refuted"
-    return "inconclusive"
+    """One part suffices ('sometimes'): one reproduced part reproduces the claim."""
+    return _join(parts, decisive="reproduced", needed="refuted")
 
 
 def _combine(verdicts: Sequence[str]) -> str:

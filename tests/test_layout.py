@@ -29,14 +29,18 @@ def test_the_analysis_sees_the_package():
     assert "mjx_robust.engine" in edges["mjx_robust.runner"] and "mjx_robust.runfolder" in edges["mjx_robust.runner"]
 
 
+def _package(root, files: dict[str, str]):
+    """A small ``mjx_robust`` package under ``root`` with the given modules, analysed."""
+    pkg = root / "mjx_robust"
+    pkg.mkdir()
+    for name, text in {"__init__.py": "", **files}.items():
+        (pkg / name).write_text(text)
+    return import_graph.analyse(root)
+
+
 def test_the_analysis_finds_a_cycle_through_a_function_level_import(tmp_path):
     """The check could fail: a cycle closed by an import inside a function is found."""
-    pkg = tmp_path / "mjx_robust"
-    pkg.mkdir()
-    (pkg / "__init__.py").write_text("")
-    (pkg / "a.py").write_text("from mjx_robust import b\n")
-    (pkg / "b.py").write_text("def f():\n    from mjx_robust.a import g\n")
-    graph = import_graph.analyse(tmp_path)
+    graph = _package(tmp_path, {"a.py": "from mjx_robust import b\n", "b.py": "def f():\n    from mjx_robust.a import g\n"})
     assert graph.cycles() == [["mjx_robust.a", "mjx_robust.b"]]
     ((imp, why),) = graph.function_imports()
     assert imp.importer == "mjx_robust.b" and imp.target == "mjx_robust.a" and why == "none"
@@ -69,12 +73,11 @@ def test_every_function_level_import_has_a_reason():
 
 def test_a_function_level_import_without_a_reason_is_reported(tmp_path):
     """The check could fail: a light import inside a function gets the reason ``none`` in the table."""
-    pkg = tmp_path / "mjx_robust"
-    pkg.mkdir()
-    (pkg / "__init__.py").write_text("")
-    (pkg / "errors.py").write_text("")
-    (pkg / "a.py").write_text("import jax\n\ndef f():\n    import os\n    import scipy\n    from mjx_robust.errors import E\n")
-    rows = _function_import_rows(import_graph.markdown(import_graph.analyse(tmp_path)))
+    graph = _package(
+        tmp_path,
+        {"errors.py": "", "a.py": "import jax\n\ndef f():\n    import os\n    import scipy\n    from mjx_robust.errors import E\n"},
+    )
+    rows = _function_import_rows(import_graph.markdown(graph))
     assert rows == [["a", "f", "errors", "none"], ["a", "f", "os", "none"], ["a", "f", "scipy", "lazy heavy package: scipy"]]
 
 
