@@ -645,6 +645,34 @@ def report_figures(records: Sequence[RunRecord], out_dir: str | os.PathLike, lin
     return figures
 
 
+def _runs_section(records: Sequence[RunRecord], expected: Sequence[tuple[str, str, int]], reasons: Mapping[str, str]) -> list[str]:
+    """Which expected runs are here, per settings variant (each variant is its own matrix), and why the others are not.
+
+    A reason is looked up as ``VARIANT|SCENARIO/METHOD-sSEED``, then ``SCENARIO/METHOD-sSEED``, then
+    ``VARIANT|SCENARIO``, then ``SCENARIO``; else "not run". ``VARIANT`` is ``paper`` (the paper's
+    settings) or ``toolkit`` (any other: the defaults)."""
+    have: dict[str, set] = {}
+    for r in records:
+        have.setdefault(settings_variant(r), set()).add((r.scenario, r.method, r.seed))
+    variants = sorted(have, key=lambda k: (k != "paper settings", k)) or ["(none)"]
+    lines = ["## Runs", ""]
+    for v in variants:
+        n = len([e for e in expected if e in have.get(v, set())])
+        lines.append(f"- {v}: {n} of {len(expected)} expected runs are here.")
+    for v in variants:
+        missing = [e for e in expected if e not in have.get(v, set())]
+        if not missing:
+            continue
+        lines += ["", f"Missing, {v}:", "", "| missing run | reason |", "|---|---|"]
+        for s, m, k in missing:
+            label = f"{s}/{m}-s{k}"
+            short = "paper" if v == "paper settings" else "toolkit"
+            reason = reasons.get(f"{short}|{label}") or reasons.get(label) or reasons.get(f"{short}|{s}") or reasons.get(s) or "not run"
+            lines.append(f"| {label} | {reason} |")
+    lines.append("")
+    return lines
+
+
 def markdown_report(
     records: Sequence[RunRecord],
     *,
@@ -672,17 +700,7 @@ def markdown_report(
             lines += [f"### Claims: {label}", "", f"{n} runs.", "", markdown_claims(verdicts, heading_level=4)]
         lines.append(departures_markdown([r.scenario for r in records]))
     if expected is not None:
-        have = {(r.scenario, r.method, r.seed) for r in records}
-        missing = [e for e in expected if e not in have]
-        lines += ["## Runs", "", f"{len(expected) - len(missing)} of {len(expected)} expected runs are here."]
-        if missing:
-            reasons = missing_reasons or {}
-            lines += ["", "| missing run | reason |", "|---|---|"]
-            for s, m, k in missing:
-                label = f"{s}/{m}-s{k}"
-                reason = reasons.get(label) or reasons.get(s) or "not run"
-                lines.append(f"| {label} | {reason} |")
-        lines.append("")
+        lines += _runs_section(records, expected, missing_reasons or {})
     for name, group in _groups(records).items():
         scen = group[0].scenario
         lines += [f"## {name} ({scen})", ""]

@@ -339,3 +339,18 @@ def test_settings_variants_get_a_table_each():
     assert "| search-6v10 | `width` | `6.4` | `3.2` |" in text and "| grid-57 | `step_size_design` | `1e-07` | `1e-06` |" in text
     assert "| push-franka | `objects.radius` | `(0.05, 0.15)` | `(0.1, 0.25)` |" in text
     assert "| `repair_objective` | `robust` (every scenario) | `paper` |" in text
+
+
+def test_the_runs_section_counts_each_settings_variant_and_says_why_runs_are_missing():
+    """Each variant is its own matrix: a paper-settings run does not stand in for the defaults' run of the
+    same (scenario, method, seed), and a reason keyed to one variant is not given for the other."""
+    paper = [record("grid-14", "mala", s, base("grid-14", "mala"), config=paper_settings()) for s in (0, 1)]
+    toolkit = [record("grid-14", "mala", 0, base("grid-14", "mala"))]
+    expected = [("grid-14", "mala", s) for s in (0, 1)]
+    reasons = {"paper|grid-14": "paper reason", "toolkit|grid-14/mala-s1": "toolkit reason"}
+    text = markdown_report(paper + toolkit, expected=expected, missing_reasons=reasons)
+    runs = text.split("## Runs", 1)[1]
+    assert "- paper settings: 2 of 2 expected runs are here." in runs
+    assert f"- {settings_variant(toolkit[0])}: 1 of 2 expected runs are here." in runs
+    assert "| grid-14/mala-s1 | toolkit reason |" in runs and "paper reason" not in runs
+    assert "Missing, paper settings" not in runs
