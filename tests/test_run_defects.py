@@ -240,6 +240,10 @@ def test_ctrl_c_during_a_checkpoint_write_finishes_the_write_then_exits_130(tmp_
     out = tmp_path / "k"
     real_savez, writes, held = np.savez, [], []
     real_signal = signal.signal
+    # the precondition of holding Ctrl-C: SIGINT has Python's own handler, at the C level too (a
+    # native library loaded by an earlier test in this process may have put its own there, and then
+    # no Python handler would ever see the signal); signal.signal re-installs it with sigaction
+    real_signal(signal.SIGINT, signal.default_int_handler)
 
     def spy_signal(signum, handler):  # sees the handler the write installs to hold Ctrl-C
         if signum == signal.SIGINT and callable(handler) and handler is not signal.default_int_handler:
