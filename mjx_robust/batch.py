@@ -42,7 +42,7 @@ import numpy as np
 
 from mjx_robust import runfolder as io
 from mjx_robust import runner, sharding
-from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState
+from mjx_robust.engine import HISTORY_KEYS, Engine
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
 from mjx_robust.scenarios import import_plugins, load
@@ -180,20 +180,8 @@ def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, sce
     # where each unfinished run stands: fresh, or its checkpoint
     starts: dict[int, tuple[Any, int, dict[str, list[float]], float]] = {}
     for i in todo:
-        folder = run_folders[i]
-        if folder.checkpoint.exists():
-            values, *rest = folder.read_checkpoint(
-                scenario.problem,
-                HISTORY_KEYS,
-                fields=EngineState._fields,
-                n_designs=cfg.n_designs,
-                n_failures=cfg.n_failures,
-                rounds=cfg.rounds,
-                **ident(seeds[i]),
-            )
-            starts[i] = (engine.restore(values), *rest)
-        else:
-            starts[i] = (None, 0, {name: [] for name in HISTORY_KEYS}, 0.0)
+        state, start_round, history, elapsed = runner.resume_point(engine, run_folders[i], cfg, **ident(seeds[i]))
+        starts[i] = (state, start_round, history if history is not None else {name: [] for name in HISTORY_KEYS}, elapsed)
     for i in todo:
         folder = run_folders[i]
         folder.prepare()

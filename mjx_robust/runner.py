@@ -240,6 +240,23 @@ def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool
     return None
 
 
+def resume_point(engine: Engine, folder: RunFolder, cfg, identity: str | None = None) -> tuple[Any, int, dict | None, float]:
+    """Where a run stands: ``(state, next round, history, seconds spent)`` from the folder's checkpoint
+    (checked against the run's sizes and identity), or ``(None, 0, None, 0.0)`` for a fresh run."""
+    if not folder.checkpoint.exists():
+        return None, 0, None, 0.0
+    values, start_round, history, elapsed = folder.read_checkpoint(
+        engine.problem,
+        HISTORY_KEYS,
+        fields=EngineState._fields,
+        n_designs=cfg.n_designs,
+        n_failures=cfg.n_failures,
+        rounds=cfg.rounds,
+        identity=identity,
+    )
+    return engine.restore(values), start_round, history, elapsed
+
+
 def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round, identity: str | None = None) -> tuple[RunResult, float, int]:
     """The K rounds, checkpointed after each; resumes from the folder's checkpoint if there is one.
 
@@ -248,18 +265,7 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round, identity: s
     seconds spent before this process resumed (0 for a fresh run) and the round it resumed at.
     """
     t_start = time.perf_counter()
-    state, start_round, history, elapsed = None, 0, None, 0.0
-    if folder.checkpoint.exists():
-        values, start_round, history, elapsed = folder.read_checkpoint(
-            engine.problem,
-            HISTORY_KEYS,
-            fields=EngineState._fields,
-            n_designs=cfg.n_designs,
-            n_failures=cfg.n_failures,
-            rounds=cfg.rounds,
-            identity=identity,
-        )
-        state = engine.restore(values)
+    state, start_round, history, elapsed = resume_point(engine, folder, cfg, identity)
     if sharding.is_writer():  # the log holds exactly the checkpoint's rounds (drops a torn or extra line)
         folder.reset_rounds([{name: history[name][i] for name in HISTORY_KEYS} for i in range(start_round)] if start_round else None)
 
