@@ -166,7 +166,15 @@ def run_batch(
 
     for i in todo:  # the before-repair phase, the results and the summary, as a separate run writes them
         summary = runner.run_scenario(
-            scenario_name, run_folders[i].path, method=method, seed=seeds[i], overrides=base, resume=True, record=record, imports=imports
+            scenario_name,
+            run_folders[i].path,
+            method=method,
+            seed=seeds[i],
+            overrides=base,
+            resume=True,
+            record=record,
+            imports=imports,
+            engine=engine,  # one compile of the round for every seed's before-repair pass and results
         )
         summary = {**summary, "resumed_at_round": batch_info[i]["from_round"] or None, "batch": batch_info[i]}
         io.write_json(run_folders[i].summary, summary)
@@ -214,7 +222,7 @@ def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, sce
                 fn, args, axes = batched_round(engine, keys, k)
             else:
                 args = _round_args(engine, keys, k, axes)
-            state, diag = fn(state, *args, *tests)
+            state, diag, _ = fn(state, *args, *tests)
             host_state, host_diag = sharding.to_host(state), sharding.to_host(diag)
             now = time.perf_counter()
             durable = now - last_sync >= CHECKPOINT_SYNC_S or k + 1 == cfg.rounds

@@ -28,11 +28,12 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from mjx_robust import scenarios, xla_cpu
+from mjx_robust import compile_cache, scenarios, xla_cpu
 from mjx_robust.claims import PAPER_SCENARIOS
 from mjx_robust.config import ESTIMATE_BUDGET, METHODS, STRESS_SAMPLES, config_defaults, matrix_defaults
 from mjx_robust.errors import MjxRobustError
@@ -125,6 +126,10 @@ def _cmd_run(args) -> int:
         f"predicted failures cost {_g(pred, 'min')}..{_g(pred, 'max')}; "
         f"{_g(summary, 'wall_time_s', '.1f')} s -> {_shown(args.out)}"
     )
+    if isinstance(summary.get("phases"), dict):
+        from mjx_robust.phases import line as phase_line
+
+        print(phase_line(summary["phases"]))
     return 0
 
 
@@ -381,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_list.set_defaults(func=_cmd_list)
 
     p_run = sub.add_parser("run", help="predict failures and repair the design of a scenario")
+    _add_cache(p_run)
     p_run.add_argument("scenario")
     p_run.add_argument("--method", choices=METHODS, default=None, help=f"default: the scenario's (else {_DEFAULTS['method']})")
     p_run.add_argument("--seed", type=int, default=0)
@@ -403,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.set_defaults(func=_cmd_run)
 
     p_st = sub.add_parser("stress-test", help="evaluate a finished run's design on many prior samples")
+    _add_cache(p_st)
     p_st.add_argument("run_dir")
     p_st.add_argument("--samples", type=int, default=None, help=f"default: the run's stress_samples (else {STRESS_SAMPLES})")
     p_st.add_argument("--batch", type=int, default=None, help="samples per compiled batch")
@@ -414,11 +421,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_st.set_defaults(func=_cmd_stress)
 
     p_rec = sub.add_parser("record", help="(re)write the rerun recording of a finished run (e.g. one run with --no-record)")
+    _add_cache(p_rec)
     p_rec.add_argument("run_dir")
     _add_import(p_rec)
     p_rec.set_defaults(func=_cmd_record)
 
     p_est = sub.add_parser("estimate", help="failure probability of a finished run's design, with its interval, and its failure modes")
+    _add_cache(p_est)
     p_est.add_argument("run_dir")
     p_est.add_argument("--method", default="smc", help="mc, is, smc (default) or subset")
     p_est.add_argument("--budget", type=int, default=ESTIMATE_BUDGET, help=f"simulator calls at most (default {ESTIMATE_BUDGET})")
@@ -431,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_est.set_defaults(func=_cmd_estimate)
 
     p_val = sub.add_parser("validate", help="replay a finished run's designs on another simulator back end")
+    _add_cache(p_val)
     p_val.add_argument("run_dir")
     p_val.add_argument(
         "--backend", choices=("cpu", "pypower"), default="cpu", help="cpu: MuJoCo's CPU back end (push); pypower: PYPOWER's runpf (grid)"
@@ -441,6 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_val.set_defaults(func=_cmd_validate)
 
     p_mx = sub.add_parser("matrix", help="run a scenario for several methods and seeds, stress-test each, tabulate")
+    _add_cache(p_mx)
     p_mx.add_argument("scenario")
     _add_matrix(p_mx)
     p_mx.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
@@ -485,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_rp.set_defaults(func=_cmd_report)
 
     p_sn = sub.add_parser("sanity", help="initial-design failure rate, cost spread and gradient check of scenarios")
+    _add_cache(p_sn)
     p_sn.add_argument("scenarios", nargs="+")
     p_sn.add_argument(
         "--samples", type=int, default=STRESS_SAMPLES, help=f"prior samples of y for the failure rate (default {STRESS_SAMPLES})"
@@ -498,6 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_sn.set_defaults(func=_cmd_sanity)
 
     p_re = sub.add_parser("reproduce", help="matrix, plots and report of one or more scenarios in one call (resumable)")
+    _add_cache(p_re)
     p_re.add_argument("scenarios", nargs="+")
     _add_matrix(p_re)
     p_re.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
@@ -546,11 +559,37 @@ def _maybe_distributed(args) -> None:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
 
 
+#: the commands that compile JAX programs: they use the persistent compilation cache (mjx_robust/compile_cache.py)
+_COMPILING = ("run", "stress-test", "record", "estimate", "validate", "matrix", "sanity", "reproduce")
+
+
+def _add_cache(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("compilation cache")
+    g.add_argument(
+        "--cache-dir",
+        default=None,
+        help="folder of the persistent XLA compilation cache (default: $MJX_ROBUST_CACHE_DIR, else ~/.cache/mjx-robust/xla)",
+    )
+    g.add_argument("--no-cache", action="store_true", help="do not read or write the persistent compilation cache")
+
+
+def _setup_cache(args) -> None:
+    """The persistent compilation cache for a compiling command; the choice goes to child processes through the environment."""
+    if args.command not in _COMPILING:
+        return
+    if getattr(args, "no_cache", False):
+        os.environ[compile_cache.ENV] = "off"
+    elif getattr(args, "cache_dir", None):
+        os.environ[compile_cache.ENV] = str(Path(args.cache_dir).expanduser().absolute())
+    compile_cache.enable()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     xla_cpu.apply()  # CPU work-arounds, before JAX starts its backend (see mjx_robust/xla_cpu.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _setup_cache(args)
         if getattr(args, "imports", None) is not None or "MJX_ROBUST_IMPORT" in os.environ:
             scenarios.import_plugins(args.imports or [])
         _maybe_distributed(args)

@@ -135,6 +135,7 @@ class RunResult:
     rounds_done: int
     initial_design: PyTree = None  # the initial population's kept design: the design "before repair"
     selection: dict[str, Any] = dataclasses.field(default_factory=dict)  # where the returned design comes from
+    failure_costs: np.ndarray | None = None  # the returned design's cost on each of the final failures
 
 
 def tempering_schedule(rounds: int, c: float) -> np.ndarray:
@@ -281,12 +282,18 @@ class Engine:
         failures (select=posterior): the design "before repair".
         """
         scales = jnp.ones(2, jnp.float32)
-        if self.robust:
+        if self.robust and self.validate:  # the test and the validation set in one evaluation (one call site)
+            n_test = _leading(test_ys)
+            both = jax.tree.map(lambda a, b: jnp.concatenate([a, b.astype(a.dtype)]), test_ys, val_ys)
+            J, m, failed = jax.vmap(lambda x: jax.vmap(lambda y: self.problem.evaluate_terms(x, y))(both))(designs)
+            scales = jnp.stack([_spread(J[:, :n_test]), _spread(m[:, :n_test])])
+            index, score = self._validation_score(J[:, n_test:], failed[:, n_test:])
+        elif self.robust:
             J, m = jax.vmap(lambda x: jax.vmap(lambda y: self.problem.repair_terms(x, y))(test_ys))(designs)
             scales = jnp.stack([_spread(J), _spread(m)])
-        if self.validate:
+        if self.validate and not self.robust:
             index, score = self._validation_best(designs, val_ys)
-        else:
+        elif not self.validate:
             ld = jax.vmap(self.repair_logdensity(failures, jnp.float32(1.0), scales))(designs)
             index = jnp.argmax(jnp.where(jnp.isfinite(ld), ld, -jnp.inf)).astype(jnp.int32)
             score = jnp.full(2, jnp.nan, jnp.float32)
@@ -297,6 +304,11 @@ class Engine:
         """(index, (failure rate, mean cost)) of the design with the lowest validation failure
         rate, ties broken by the mean of its finite costs."""
         costs, failed = jax.vmap(lambda x: jax.vmap(lambda y: self.problem.evaluate(x, y))(val_ys))(designs)
+        return self._validation_score(costs, failed)
+
+    @staticmethod
+    def _validation_score(costs, failed):
+        """(index, (failure rate, mean cost)) from the designs' (n_x, n_val) costs and failure flags."""
         rates = jnp.mean(failed.astype(jnp.float32), axis=1)
         ok = jnp.isfinite(costs)
         means = jnp.sum(jnp.where(ok, costs, 0.0), axis=1) / jnp.maximum(jnp.sum(ok, axis=1), 1)
@@ -503,19 +515,43 @@ class Engine:
 
     # -- the round ---------------------------------------------------------------
     def _round(self, state: EngineState, key, lam, design_kernel, failure_kernel, round_number, test_ys, val_ys):
+        """One round (see the module docstring): ``(new state, history row, per-sample outputs)``.
+
+        A kernel index equal to the number of that population's kernels (:data:`FROZEN`, as
+        :meth:`round_inputs` gives for a ``none`` in the plan) freezes the population for the round:
+        its chains do not move and, for the designs, the kept design does not change. Both
+        branches are in the one compiled round, so the before-repair prediction
+        (:meth:`predict_for`) and the final costs (:meth:`final_costs`) add no compilation.
+        The per-sample output is ``kept_failure_costs``: the kept design's cost on each of the
+        round's final failures.
+        """
         k_design, k_failure = jax.random.split(key)
         designs, failures = state.designs, state.failures
         nan = jnp.full((), jnp.nan, jnp.float32)
         step_x, step_y = state.step_size_design, state.step_size_failure
+        n_x, n_y = _leading(designs), _leading(failures)
+        x_frozen = jnp.asarray(design_kernel) >= len(self._design_kernels)
 
         # 1. repair against the current failures (and, robust, fresh prior samples)
         repair_ld = self.repair_logdensity(self.repair_set(failures, key), lam, state.scales)
         if self._design_kernels:
             # the chains' final log-densities are the tempered posterior of the final designs
             # (non-finite values already -inf): no second evaluation
-            designs, x_logp, x_acc, x_gnorm, step_x = self._advance(
-                self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x, self._adapts("design")
-            )
+            def move_designs(designs, step_x):
+                return self._advance(
+                    self._design_kernels,
+                    jnp.minimum(design_kernel, len(self._design_kernels) - 1),
+                    repair_ld,
+                    designs,
+                    k_design,
+                    step_x,
+                    self._adapts("design"),
+                )
+
+            def hold_designs(designs, step_x):
+                return designs, jnp.full((n_x,), -jnp.inf, jnp.float32), jnp.full((n_x,), jnp.nan), jnp.full((n_x,), jnp.nan), step_x
+
+            designs, x_logp, x_acc, x_gnorm, step_x = jax.lax.cond(x_frozen, hold_designs, move_designs, designs, step_x)
             x_acc_mean = jnp.mean(x_acc)
         else:
             x_acc_mean, x_gnorm = nan, jnp.full((1,), jnp.nan)
@@ -523,41 +559,65 @@ class Engine:
         x_finite = jnp.isfinite(x_logp)
         x_logp_clean = jnp.where(x_finite, x_logp, -jnp.inf)
         # If no design chain has a finite posterior (e.g. every design meets a failure it cannot
-        # evaluate), argmax would pick chain 0 for no reason: keep the previous best chain.
+        # evaluate, or the designs are frozen), argmax would pick chain 0 for no reason: keep the
+        # previous best chain.
         best = jnp.where(jnp.any(x_finite), jnp.argmax(x_logp_clean), state.best_index).astype(jnp.int32)
         best_design = _tree_index(designs, best)
 
         # 1b. the design the run returns: the best so far on the validation set, or the posterior's best
         if self.validate and self._design_kernels:
-            index, score = self._validation_best(designs, val_ys)
-            better = (score[0] < state.kept_score[0]) | ((score[0] == state.kept_score[0]) & (score[1] < state.kept_score[1]))
+
+            def no_score(designs):
+                return jnp.int32(0), jnp.full(2, jnp.inf, jnp.float32)
+
+            index, score = jax.lax.cond(x_frozen, no_score, lambda d: self._validation_best(d, val_ys), designs)
+            better = ~x_frozen & ((score[0] < state.kept_score[0]) | ((score[0] == state.kept_score[0]) & (score[1] < state.kept_score[1])))
             kept_design = jax.tree.map(lambda new, old: jnp.where(better, new[index][None], old), designs, state.kept_design)
             kept_score = jnp.where(better, score, state.kept_score)
             kept_round = jnp.where(better, round_number + 1, state.kept_round).astype(jnp.int32)
         elif self._design_kernels:
-            kept_design = jax.tree.map(lambda leaf: leaf[best][None], designs)
-            kept_score, kept_round = state.kept_score, (round_number + 1).astype(jnp.int32)
+            kept_design = jax.tree.map(lambda new, old: jnp.where(x_frozen, old, new[best][None]), designs, state.kept_design)
+            kept_score = state.kept_score
+            kept_round = jnp.where(x_frozen, state.kept_round, round_number + 1).astype(jnp.int32)
         else:
             kept_design, kept_score, kept_round = state.kept_design, state.kept_score, state.kept_round
 
         # 2. predict against the updated designs
         predict_ld = self.predict_logdensity(designs, lam)
         if self._failure_kernels:
-            failures, y_logp, y_acc, y_gnorm, step_y = self._advance(
-                self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y, self._adapts("failure")
-            )
+            y_frozen = jnp.asarray(failure_kernel) >= len(self._failure_kernels)
+
+            def move_failures(failures, step_y):
+                return self._advance(
+                    self._failure_kernels,
+                    jnp.minimum(failure_kernel, len(self._failure_kernels) - 1),
+                    predict_ld,
+                    failures,
+                    k_failure,
+                    step_y,
+                    self._adapts("failure"),
+                )
+
+            def hold_failures(failures, step_y):
+                return failures, jnp.full((n_y,), jnp.nan, jnp.float32), jnp.full((n_y,), jnp.nan), jnp.full((n_y,), jnp.nan), step_y
+
+            failures, y_logp, y_acc, y_gnorm, step_y = jax.lax.cond(y_frozen, hold_failures, move_failures, failures, step_y)
             y_acc_mean = jnp.mean(y_acc)
         else:
             y_acc_mean, y_gnorm = nan, jnp.full((1,), jnp.nan)
             y_logp = jax.vmap(predict_ld)(failures)
 
-        # diagnostics of the best design: test set and predicted failures in one batched evaluation
+        # diagnostics of the best and of the kept design: the test set and the predicted failures,
+        # each design in one batched evaluation
+        # (one call site of the cost: a simulator traced into the round is compiled once per call site)
         n_test = _leading(test_ys)
         both = jax.tree.map(lambda a, b: jnp.concatenate([a, b.astype(a.dtype)]), test_ys, failures)
-        all_costs, all_failed = jax.vmap(lambda y: self.problem.evaluate(best_design, y))(both)
-        test_costs, test_failed = all_costs[:n_test], all_failed[:n_test]
-        pred_costs, pred_failed = all_costs[n_test:], all_failed[n_test:]
-        kept_costs, kept_failed = jax.vmap(lambda y: self.problem.evaluate(_tree_index(kept_design, 0), y))(test_ys)
+        two = jax.tree.map(lambda b, k: jnp.stack([b, k[0]]), best_design, kept_design)
+        costs2, failed2 = jax.vmap(lambda x: jax.vmap(lambda y: self.problem.evaluate(x, y))(both))(two)
+        test_costs, test_failed = costs2[0, :n_test], failed2[0, :n_test]
+        pred_costs, pred_failed = costs2[0, n_test:], failed2[0, n_test:]
+        kept_all = costs2[1]
+        kept_costs, kept_failed = costs2[1, :n_test], failed2[1, :n_test]
 
         def rate(failed):
             if not self.problem.defines_failure:
@@ -592,20 +652,31 @@ class Engine:
             "kept_test_failure_rate": rate(kept_failed),
         }
         new_state = EngineState(designs, failures, step_x, step_y, best, kept_design, kept_score, kept_round, state.scales)
-        return new_state, {k: jnp.asarray(v, jnp.float32) for k, v in diag.items()}
+        outputs = {"kept_failure_costs": jnp.asarray(kept_all[n_test:], jnp.float32)}
+        return new_state, {k: jnp.asarray(v, jnp.float32) for k, v in diag.items()}, outputs
 
-    def round_inputs(self, key: jax.Array, k: int):
-        """The traced arguments of round ``k`` (key, lambda, kernel indices)."""
+    def round_inputs(self, key: jax.Array, k: int, *, plans=None, lambdas=None):
+        """The traced arguments of round ``k`` (key, lambda, kernel indices, round number).
+
+        A ``none`` in a plan is the population's frozen index (its number of kernels). ``plans``
+        (design plan, failure plan) and ``lambdas`` replace the engine's own: the before-repair
+        pass (:meth:`predict_for`) runs a plan of its own through the same compiled round."""
         round_key = jax.random.fold_in(self._keys(key)["rounds"], k)
+        design_plan, failure_plan = plans if plans is not None else (self.design_plan, self.failure_plan)
+        lambdas = self.lambdas if lambdas is None else lambdas
 
         def index(kernels, plan):
-            return jnp.asarray(kernels.index(plan[k]) if plan[k] in kernels else 0, jnp.int32)
+            if plan[k] == "none":
+                return jnp.asarray(len(kernels), jnp.int32)
+            if plan[k] not in kernels:
+                raise ConfigError(f"round {k}: kernel {plan[k]!r} is not compiled into this engine (it has {', '.join(kernels)})")
+            return jnp.asarray(kernels.index(plan[k]), jnp.int32)
 
         return (
             round_key,
-            jnp.asarray(self.lambdas[k], jnp.float32),
-            index(self._design_kernels, self.design_plan),
-            index(self._failure_kernels, self.failure_plan),
+            jnp.asarray(lambdas[k], jnp.float32),
+            index(self._design_kernels, design_plan),
+            index(self._failure_kernels, failure_plan),
             jnp.asarray(k, jnp.int32),
         )
 
@@ -615,7 +686,7 @@ class Engine:
         """Run round ``k`` (0-based); returns the new state and that round's history row."""
         t0 = time.perf_counter()
         val_ys = self.validation_set(key) if val_ys is None else val_ys
-        state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys, val_ys)
+        state, diag, _ = self._round_fn(state, *self.round_inputs(key, k), test_ys, val_ys)
         diag = {name: float(v) for name, v in sharding.to_host(diag).items()}
         diag["round"] = float(k + 1)
         diag["wall_time"] = time.perf_counter() - t0
@@ -648,6 +719,7 @@ class Engine:
         # before the next dispatch, and its completion is taken then, not after the next round.
         last_done = time.perf_counter()
         pending = None
+        outputs = None
 
         def finish(k, done_state, diag, done_at) -> None:
             nonlocal last_done
@@ -664,12 +736,14 @@ class Engine:
         for k in range(start_round, self.config.rounds):
             if pending is not None and _is_ready(pending[2]):
                 pending = (*pending[:3], time.perf_counter())
-            state, diag = self._round_fn(state, *self.round_inputs(key, k), test_ys, val_ys)
+            state, diag, outputs = self._round_fn(state, *self.round_inputs(key, k), test_ys, val_ys)
             if pending is not None:
                 finish(*pending)
             pending = (k, state, diag, None)
         if pending is not None:
             finish(*pending)
+        if outputs is None:  # resumed after the last round: the final costs from a round with both populations frozen
+            outputs = self._frozen_outputs(state, key, test_ys, val_ys)
         host = sharding.to_host(state)
         init_host = sharding.to_host(initial)
         selection = {
@@ -694,7 +768,66 @@ class Engine:
             rounds_done=self.config.rounds,
             initial_design=_tree_index(init_host.kept_design, 0),
             selection=selection,
+            failure_costs=np.asarray(sharding.to_host(outputs["kept_failure_costs"]), dtype=np.float64),
         )
+
+    def _frozen_outputs(self, state: EngineState, key: jax.Array, test_ys: PyTree, val_ys: PyTree) -> dict[str, jax.Array]:
+        """The compiled round's per-sample outputs for ``state`` with both populations frozen (nothing moves)."""
+        frozen = ("none",) * self.config.rounds
+        inputs = self.round_inputs(key, self.config.rounds - 1, plans=(frozen, frozen))
+        return self._round_fn(state, *inputs, test_ys, val_ys)[2]
+
+    def final_costs(self, state: EngineState, key: jax.Array) -> np.ndarray:
+        """The kept design's cost on each of ``state``'s failures, through the compiled round (no new compile)."""
+        out = self._frozen_outputs(self.place(state), key, self.test_set(key), self.validation_set(key))
+        return np.asarray(sharding.to_host(out["kept_failure_costs"]), dtype=np.float64)
+
+    def predict_for(self, design: PyTree, key: jax.Array, rounds: int, *, state: EngineState | None = None) -> tuple[PyTree, np.ndarray]:
+        """The failures predicted for one fixed ``design`` alone, and its cost on each of them.
+
+        What ``predict_failures(problem, design, key, config.replace(rounds=rounds, quench_rounds=
+        min(quench_rounds, rounds)))`` samples, run through this engine's own compiled round: the
+        design is copied into every design chain, which stay frozen (the failure chains' target, the
+        minimum, mean or softmin over the designs, is then the design's own cost), the failure
+        chains start from the prior draw a separate predict-only engine would make for ``key``,
+        with the configured step sizes, and take the plan of a ``rounds``-round run of this method.
+        ``state`` (any state of this engine, e.g. the initial one) supplies the standardising scales.
+        """
+        cfg = self.config
+        if not self._failure_kernels:
+            raise ConfigError(f"method {cfg.method!r} predicts no failures")
+        if rounds < 1:
+            raise ConfigError(f"predict_for: rounds must be >= 1; got {rounds}")
+        own = cfg.replace(rounds=rounds, quench_rounds=min(cfg.quench_rounds, rounds), n_designs=1)
+        design_plan, failure_plan = _kernel_plan(own, "predict")
+        lambdas = tempering_schedule(rounds, own.tempering)
+        n_x = self.config.n_designs if self._given_designs is None else _leading(self._given_designs)
+        keys = self._keys(key)
+        failures = sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures)
+        designs = jax.tree.map(
+            lambda leaf: np.broadcast_to(np.asarray(leaf)[None], (n_x, *np.shape(leaf))), design
+        )  # on the host: no compile
+        scales = np.ones(2, np.float32) if state is None else state.scales
+        pstate = self.place(
+            EngineState(
+                designs=designs,
+                failures=failures,
+                step_size_design=np.float32(cfg.step_size_design),
+                step_size_failure=np.float32(cfg.step_size_failure),
+                best_index=np.int32(0),
+                kept_design=jax.tree.map(lambda leaf: np.asarray(leaf)[None], design),
+                kept_score=np.full(2, np.nan, np.float32),
+                kept_round=np.int32(0),
+                scales=scales,
+            )
+        )
+        test_ys, val_ys = self.test_set(key), self.validation_set(key)
+        outputs = None
+        for k in range(rounds):
+            inputs = self.round_inputs(key, k, plans=(("none",) * rounds, failure_plan), lambdas=lambdas)
+            pstate, _, outputs = self._round_fn(pstate, *inputs, test_ys, val_ys)
+        host = sharding.to_host(pstate)
+        return host.failures, np.asarray(sharding.to_host(outputs["kept_failure_costs"]), dtype=np.float64)
 
 
 def _spread(values: jax.Array) -> jax.Array:

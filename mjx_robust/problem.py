@@ -136,6 +136,12 @@ class Problem:
         """``(J, soft margin)`` for one pair, simulating once: the terms of the robust repair
         objective. The soft margin is ``surrogate_fn``'s value, else :meth:`margin` (NaN when
         no failure is defined; +inf where the cost is not finite)."""
+        cost, m, _ = self.evaluate_terms(x, y)
+        return cost, m
+
+    def evaluate_terms(self, x: PyTree, y: PyTree) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(J, soft margin, failed)`` for one pair, simulating once (:meth:`repair_terms` and
+        :meth:`evaluate` together)."""
         out = self.cost(x, y)
         cost, outputs = (out[0], out[1]) if self.has_aux else (out, None)
         if self.surrogate_fn is not None:
@@ -143,7 +149,7 @@ class Problem:
             m = jnp.where(jnp.isfinite(cost), m, jnp.inf)
         else:
             m = self.margin(cost, outputs)
-        return cost, m
+        return cost, m, self.failed(cost, outputs)
 
     # -- shapes -----------------------------------------------------------------
     def design_shape(self) -> PyTree:

@@ -25,14 +25,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_robust import compile_cache, sharding
 from mjx_robust import runfolder as io
-from mjx_robust import sharding
 from mjx_robust.config import parse_value
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState, RunResult
 from mjx_robust.errors import ConfigError, RunDirError, ScenarioError
 from mjx_robust.estimate import METHODS, estimate
 from mjx_robust.estimate.model import option_kind
 from mjx_robust.modes import find_modes, map_in_batches, signature_key
+from mjx_robust.phases import PhaseClock
 from mjx_robust.priors import missing_standard_map
 from mjx_robust.recording import recording
 from mjx_robust.runfolder import Artifacts, RunFolder
@@ -302,19 +303,23 @@ def _check_step_sizes(state, k: int, cfg) -> None:
             )
 
 
-def _before_repair(scenario: Scenario, engine: Engine, result: RunResult, key) -> tuple[Any, Any]:
+def _before_repair(scenario: Scenario, engine: Engine, result: RunResult, key) -> tuple[Any, Any, np.ndarray]:
     """The initial design (the initial population's kept design: its best on the validation set,
-    or by its posterior with select=posterior), and the failures predicted for it alone (prior
-    samples for DR)."""
+    or by its posterior with select=posterior), the failures predicted for it alone (prior
+    samples for DR, or with before_rounds=0) and its cost on each of them.
+
+    The prediction runs through the main run's compiled round (:meth:`Engine.predict_for`), and
+    the costs come out of it: this phase compiles nothing of its own."""
     cfg = scenario.config
     initial_design = result.initial_design
     rounds = cfg.rounds if cfg.before_rounds < 0 else cfg.before_rounds
     if cfg.method == "dr" or rounds == 0:  # DR predicts nothing; before_rounds=0 skips it: prior samples stand in
-        return initial_design, result.initial_failures
-    before_cfg = cfg.replace(rounds=rounds, quench_rounds=min(cfg.quench_rounds, rounds), n_designs=1)
-    designs = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], initial_design)
-    before = Engine(scenario.problem, before_cfg, mode="predict", designs=designs).run(jax.random.fold_in(key, BEFORE_KEY_SALT))
-    return initial_design, before.failures
+        state = result.state._replace(
+            kept_design=jax.tree.map(lambda leaf: np.asarray(leaf)[None], initial_design), failures=result.initial_failures
+        )
+        return initial_design, result.initial_failures, engine.final_costs(state, key)
+    failures, costs = engine.predict_for(initial_design, jax.random.fold_in(key, BEFORE_KEY_SALT), rounds, state=result.state)
+    return initial_design, failures, costs
 
 
 def failure_spread(problem, failures) -> float | None:
@@ -350,6 +355,7 @@ def run_scenario(
     record: bool = True,
     on_round: Callable[[int, int, dict[str, list[float]]], None] | None = None,
     imports: list[str] | tuple[str, ...] = (),
+    engine: Engine | None = None,
 ) -> dict[str, Any]:
     """Run a scenario into folder ``out`` and return its summary.
 
@@ -358,7 +364,9 @@ def run_scenario(
     checkpoint; the request (scenario, method, seed, overrides) must match.
     ``on_round(k, K, history)`` is called after every round (progress display).
     ``imports`` are modules that register user scenarios (never recorded in the folder: a folder
-    names no code to execute; later commands need ``--import`` again).
+    names no code to execute; later commands need ``--import`` again). ``engine``: an
+    :class:`Engine` of the same problem and configuration whose compiled functions the run reuses
+    (``matrix --batch`` passes its own to every seed's before-repair pass and results).
     """
     # everything is checked (request, seed, devices, sizes, folder) before the folder is touched
     seed = check_seed(seed)
@@ -368,10 +376,15 @@ def run_scenario(
         overrides["method"] = method
     folder = RunFolder(out)
     request = _request(scenario_name, method, seed, overrides)
-    scenario = load(scenario_name, **overrides)
-    cfg = scenario.config
-    check_run_sizes(cfg)
-    engine = Engine(scenario.problem, cfg)  # resolves --devices
+    clock = PhaseClock()
+    with clock.phase("setup"):
+        scenario = load(scenario_name, **overrides)
+        cfg = scenario.config
+        check_run_sizes(cfg)
+        if engine is None:
+            engine = Engine(scenario.problem, cfg)  # resolves --devices
+        elif engine.config != cfg:
+            raise ConfigError(f"run_scenario: the engine given was built for another configuration than {scenario_name}'s")
     key = jax.random.key(seed)
     finished = _check_folder(folder, scenario, seed, resume)
     if finished is not None:
@@ -386,22 +399,28 @@ def run_scenario(
             folder.prepare()  # checks it is writable, removes temporaries of a killed run
             if not folder.request.exists() or not _holds_rounds(folder):
                 io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
-        return _run_and_write(scenario, engine, folder, key, seed, request, record, on_round)
+        return _run_and_write(scenario, engine, folder, key, seed, request, record, on_round, clock)
 
 
-def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, seed: int, request, record: bool, on_round):
+def _run_and_write(
+    scenario: Scenario, engine: Engine, folder: RunFolder, key, seed: int, request, record: bool, on_round, clock: PhaseClock | None = None
+):
     """The rounds (from the checkpoint, if any), the "before repair" prediction, the results and
-    the recording; ``summary.json`` last. The caller holds the folder's lock."""
+    the recording; ``summary.json`` last. The caller holds the folder's lock. ``clock`` times
+    the phases (``summary.json``'s ``phases``)."""
     cfg = scenario.config
+    clock = clock if clock is not None else PhaseClock()
     t_start = time.perf_counter()
-    result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round, identity=run_identity(scenario, seed))
+    with clock.phase("main rounds"):
+        result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round, identity=run_identity(scenario, seed))
+    if earlier:
+        clock.add("main rounds (earlier processes)", earlier)
     main_wall = earlier + time.perf_counter() - t_start
-    initial_design, before_failures = _before_repair(scenario, engine, result, key)
+    with clock.phase("before repair"):
+        initial_design, before_failures, before_costs = _before_repair(scenario, engine, result, key)
 
     problem = scenario.problem
-    cost_of = jax.jit(jax.vmap(problem.value, in_axes=(None, 0)))
-    pred_costs = np.asarray(cost_of(result.design, result.failures), dtype=np.float64)
-    before_costs = np.asarray(cost_of(initial_design, before_failures), dtype=np.float64)
+    pred_costs = result.failure_costs
     artifacts = Artifacts(
         initial_design=initial_design,
         before_failures=before_failures,
@@ -410,33 +429,17 @@ def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, s
         history=result.history,
     )
     if sharding.is_writer():
-        io.write_npz(folder.history, dict(result.history))
-        trees = {
-            "design": result.design,
-            "designs": result.designs,
-            "failures": result.failures,
-            "initial_design": initial_design,
-            "initial_designs": result.initial_designs,
-            "initial_failures": result.initial_failures,
-            "before_failures": before_failures,
-        }
-        io.write_npz(
-            folder.populations,
-            {
-                **io.flatten_trees(trees),
-                "failure_costs": pred_costs,
-                "before_failure_costs": before_costs,
-                "best_index": np.asarray(int(result.state.best_index)),
-            },
-        )
-        if record:
-            try:
+        with clock.phase("results"):
+            _write_results(folder, result, initial_design, before_failures, pred_costs, before_costs)
+    if sharding.is_writer() and record:
+        try:
+            with clock.phase("recording"):
                 _write_recording(folder, scenario, artifacts)
-            except RunDirError as exc:
-                raise RunDirError(
-                    f"{exc}; the run's results are checkpointed: free the space and run the same command with --resume "
-                    "(or --resume --no-record, then mjx-robust record)"
-                ) from exc
+        except RunDirError as exc:
+            raise RunDirError(
+                f"{exc}; the run's results are checkpointed: free the space and run the same command with --resume "
+                "(or --resume --no-record, then mjx-robust record)"
+            ) from exc
 
     hist = result.history
     summary = {
@@ -460,6 +463,8 @@ def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, s
         "before_repair_failure_costs": _cost_stats(before_costs),
         "failure_spread": failure_spread(problem, result.failures),
         "selection": result.selection,
+        "phases": clock.report(),
+        "compilation_cache": compile_cache.status(),
     }
     if sharding.is_writer():
         io.write_json(folder.summary, summary)
@@ -467,6 +472,29 @@ def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, s
             if done.exists():
                 done.unlink()
     return io.jsonable(summary)
+
+
+def _write_results(folder: RunFolder, result: RunResult, initial_design, before_failures, pred_costs, before_costs) -> None:
+    """``history.npz`` and ``populations.npz`` of a run."""
+    io.write_npz(folder.history, dict(result.history))
+    trees = {
+        "design": result.design,
+        "designs": result.designs,
+        "failures": result.failures,
+        "initial_design": initial_design,
+        "initial_designs": result.initial_designs,
+        "initial_failures": result.initial_failures,
+        "before_failures": before_failures,
+    }
+    io.write_npz(
+        folder.populations,
+        {
+            **io.flatten_trees(trees),
+            "failure_costs": np.asarray(pred_costs, dtype=np.float64),
+            "before_failure_costs": np.asarray(before_costs, dtype=np.float64),
+            "best_index": np.asarray(int(result.state.best_index)),
+        },
+    )
 
 
 def _write_recording(folder: RunFolder, scenario: Scenario, artifacts: Artifacts) -> None:
@@ -537,7 +565,9 @@ def _stress_test_run(
         raise ConfigError(f"--samples must be >= 1; got {samples}")
     if batch is not None and int(batch) < 1:
         raise ConfigError(f"--batch must be >= 1; got {batch}")
-    summary, scenario, folder = load_run(path)
+    clock = PhaseClock()
+    with clock.phase("setup"):
+        summary, scenario, folder = load_run(path)
     cfg = scenario.config
     n = cfg.stress_samples if samples is None else int(samples)
     check_size("stress_samples", n)
@@ -556,18 +586,19 @@ def _stress_test_run(
     count = sharding.resolve_device_count(devices, ())  # batches are padded to a multiple of the count
     mesh = sharding.make_mesh(count)
     spec = sharding.chain_sharding(mesh) if mesh is not None else None
-    evaluated = stress_costs(problem, design, key, n, batch or cfg.stress_batch, spec)
-    report = stress_test(
-        problem,
-        design,
-        key,
-        n=n,
-        batch=batch or cfg.stress_batch,
-        predicted_failures=failures,
-        baseline_design=initial,
-        sharding=spec,
-        evaluated=evaluated,
-    )
+    with clock.phase("stress test"):
+        evaluated = stress_costs(problem, design, key, n, batch or cfg.stress_batch, spec)
+        report = stress_test(
+            problem,
+            design,
+            key,
+            n=n,
+            batch=batch or cfg.stress_batch,
+            predicted_failures=failures,
+            baseline_design=initial,
+            sharding=spec,
+            evaluated=evaluated,
+        )
     report.update(
         {
             "scenario": summary["scenario"],
@@ -580,10 +611,12 @@ def _stress_test_run(
     )
     if modes and problem.defines_failure:
         t1 = time.perf_counter()
-        report["failure_modes"] = observed_failure_modes(
-            scenario, folder, design, key, n, batch or cfg.stress_batch, spec, failed=evaluated[1]
-        )
+        with clock.phase("failure modes"):
+            report["failure_modes"] = observed_failure_modes(
+                scenario, folder, design, key, n, batch or cfg.stress_batch, spec, failed=evaluated[1]
+            )
         report["failure_modes"]["wall_time_s"] = time.perf_counter() - t1
+    report["phases"] = clock.report()
     if sharding.is_writer():
         io.write_json(folder.stress, report)
     return io.jsonable(report)

@@ -34,7 +34,25 @@ def _quantile(values: np.ndarray, q: float) -> float:
     return math.inf if out >= big else out
 
 
+_FNS: dict[tuple[int, int, Any], tuple[Problem, Any]] = {}  # (id(problem), batch, sharding) -> (problem, compiled function)
+_FNS_KEPT = 8
+
+
 def _batch_fn(problem: Problem, batch: int, sharding=None):
+    """The jitted evaluation of ``batch`` prior samples, one per problem, batch size and sharding:
+    the repaired design, the initial one and a later stress test of the same run share one compile."""
+    key = (id(problem), int(batch), sharding)
+    hit = _FNS.get(key)
+    if hit is not None and hit[0] is problem:
+        return hit[1]
+    fn = _make_batch_fn(problem, batch, sharding)
+    if len(_FNS) >= _FNS_KEPT:
+        _FNS.pop(next(iter(_FNS)))
+    _FNS[key] = (problem, fn)  # the problem is kept with its function, so its id is not reused meanwhile
+    return fn
+
+
+def _make_batch_fn(problem: Problem, batch: int, sharding=None):
     def costs(design, key, start):
         idx = start + jnp.arange(batch, dtype=jnp.uint32)
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(idx)

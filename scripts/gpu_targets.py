@@ -146,7 +146,11 @@ def _run_check(parts: Parts, name: str, row: str, folder: str, target: str, limi
     status = parts.status(name, row, None if wall is None else (finished and wall <= limit), done if not finished else "")
     summary = _load(run_dir / "summary.json") or {}
     card = _card(summary.get("device"), parts.machine + " (nvidia-smi; the run wrote no device record)")
-    return {"target": target, "limit_s": limit, "measured_s": wall, "status": status, "card": card, **info}
+    phases = {
+        k: {f: v.get(f) for f in ("wall_s", "trace_s", "lower_s", "compile_s", "execute_s", "compiles", "cache_hits")}
+        for k, v in (summary.get("phases") or {}).items()
+    }
+    return {"target": target, "limit_s": limit, "measured_s": wall, "status": status, "card": card, **info, "phases": phases or None}
 
 
 def _round_check(parts: Parts) -> dict:
@@ -296,6 +300,34 @@ def _stress_checks(parts: Parts, scenario: str, folder: str) -> list[dict]:
     return checks
 
 
+def _stress_bench_checks(parts: Parts, scenarios: list[str]) -> list[dict]:
+    """One check per scenario of scripts/bench_stress.py (cold: compile included; warm: the same call again)."""
+    doc = _load(parts.work / "bench" / "bench_stress.json") or {}
+    rows = {r["scenario"]: r for r in doc.get("rows", [])}
+    card = _card(doc.get("device"), parts.machine)
+    t = parts.by_name.get("stress_bench")
+    out = []
+    for scenario in scenarios:
+        r = rows.get(scenario)
+        target = f"{scenario} stress test, design and initial design on the same fresh samples, in-process (scripts/bench_stress.py; cold)"
+        if r is None:
+            why = "stopped by its timeout before this scenario" if t is not None and t.get("timed_out") else "no row"
+            status = parts.status("stress_bench", "stress", None) if t is None or "skipped" in t else f"not measured ({why})"
+            out.append({"target": target, "limit_s": STRESS_LIMIT_S, "measured_s": None, "status": status, "card": card})
+            continue
+        if "error" in r:
+            out.append({"target": target, "limit_s": STRESS_LIMIT_S, "measured_s": None, "status": f"not met ({r['error']})", "card": card})
+            continue
+        ok = r["cold_s"] <= STRESS_LIMIT_S
+        status = ("met" if ok else "not met") + f" ({r['samples']} samples; warm {r['warm_s']} s, compiling {r['compile_s']} s)"
+        extra = {
+            k: r.get(k)
+            for k in ("samples", "batch", "warm_s", "compile_s", "compiles_cold", "compiles_warm", "warm_samples_per_s", "failure_rate")
+        }
+        out.append({"target": target, "limit_s": STRESS_LIMIT_S, "measured_s": r["cold_s"], "status": status, "card": card, **extra})
+    return out
+
+
 def _batch_check(parts: Parts, scenario: str, seeds: str) -> dict:
     """16 runs in one batch against one run alone: at most twice its time ("little more than one")."""
     n = len([s for s in seeds.split(",") if s])
@@ -345,11 +377,26 @@ def summary(args) -> int:
             "f16-gcas MALA, K=100, whole process (mjx-robust run f16-gcas --method mala --seed 0 --no-record)",
             F16_LIMIT_S,
         ),
+        _run_check(
+            parts,
+            "push_mala_cached",
+            "push",
+            "push-franka-mala-s1",
+            "push-franka MALA seed 1, whole process, a second process with the first's persistent compilation cache",
+            PUSH_LIMIT_S,
+        ),
+        _run_check(
+            parts,
+            "f16_mala_cached",
+            "f16",
+            "f16-gcas-mala-s1",
+            "f16-gcas MALA seed 1, whole process, a second process with the first's persistent compilation cache",
+            F16_LIMIT_S,
+        ),
+        *_stress_bench_checks(parts, args.stress_scenarios.split()),
         _round_check(parts),
         *_bench_checks(parts),
     ]
-    for scenario in args.stress_scenarios.split():
-        checks += _stress_checks(parts, scenario, f"{scenario}-small")
     if "stress_push-franka" in parts.by_name:
         checks += _stress_checks(parts, "push-franka", "push-franka-mala-s0")
     if "batch" in rows:
@@ -366,7 +413,7 @@ def summary(args) -> int:
         "total_wall_s": args.total_s,
         "deadline_s": args.deadline_s,
         "rows": sorted(rows),
-        "lanes": "push run; f16 run; bench_push; bench_round then stress tests; stress tests; (matrix --batch): at once on the one GPU",
+        "lanes": args.lanes == "1",
         "checks": checks,
         "timings": parts.timings,
     }
@@ -390,8 +437,13 @@ def _markdown(doc: dict) -> str:
         "# GPU targets (scripts/gpu_targets.sh)",
         "",
         f"Machine: **{doc['device']}**; smoke: {doc['smoke']}; measured in {doc['total_wall_s']} s (deadline {doc['deadline_s']} s);",
-        f"rows: {', '.join(doc['rows'])}. The lanes ran at the same time on the one GPU ({doc['lanes']}), so each figure",
-        "includes the load of the others. Every figure is from summary.json, which lists each part's command, exit code and time.",
+        f"rows: {', '.join(doc['rows'])}. "
+        + (
+            "The lanes ran at the same time on the one GPU, so each figure includes the load of the others."
+            if doc["lanes"]
+            else "The parts ran one after another, each alone on the GPU."
+        ),
+        "Every figure is from summary.json, which lists each part's command, exit code and time.",
         "",
         "| target | card | limit s | measured s | status |",
         "|---|---|---:|---:|---|",
@@ -429,6 +481,7 @@ def main(argv=None) -> int:
     p.add_argument("--deadline-s", type=float, default=None)
     p.add_argument("--batch-scenario", default="search-6v10")
     p.add_argument("--batch-seeds", default="0")
+    p.add_argument("--lanes", default="0")
     args = ap.parse_args(argv)
     if args.command == "smoke-sets":
         print(smoke_sets(args.scenario))

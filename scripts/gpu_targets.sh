@@ -20,17 +20,21 @@
 #               SMOKE: search-6v10 formation-5)
 #   WORK        scratch folder (default ${TMPDIR:-/tmp}/gpu_targets): logs, run folders, bench JSON
 #
-# Rows (the targets' table), lanes run at the same time on the one GPU (so each figure includes
-# the others' load; XLA_PYTHON_CLIENT_PREALLOCATE=false lets them share its memory):
+# Rows (the targets' table). By default (LANES=0) the parts run ONE AFTER ANOTHER, each alone on the
+# GPU, so every latency figure is the part's own; LANES=1 runs the lanes below at the same time
+# (each figure then includes the others' load; only throughput rows that say so should use it):
 #   lane P: push      `mjx-robust run push-franka --method mala --seed 0 --no-record` (whole process),
-#                     then, if it finished, its stress test (the default size: `mjx-robust defaults stress_samples`);
-#   lane F: f16       `mjx-robust run f16-gcas --method mala --seed 0 --no-record` (K=100, whole process);
+#                     then the same at seed 1 (a second process: the persistent compilation cache
+#                     holds the first's programs), then, if it finished, seed 0's stress test (the
+#                     scenario's own stress_samples);
+#   lane F: f16       `mjx-robust run f16-gcas --method mala --seed 0 --no-record` (K=100, whole
+#                     process), then seed 1 (the cached second process);
+#   lane S: stress    scripts/bench_stress.py: per scenario, mjx_robust.stress_test of a design and
+#                     an initial design on the same N fresh samples in one process, cold and warm;
+#   lane R: round     scripts/bench_round.py --scenario search-6v10 --mode failures, n_y = 10..10000;
 #   lane B: bench     scripts/bench_push.py: forward B=1..4096, gradients (design, all) B=256..4096,
-#                     and --cpu-episodes (CPU MuJoCo rows);
-#   lane S: round     scripts/bench_round.py --scenario search-6v10 --mode failures, n_y = 10..10000;
-#           stress    per scenario a one-round run (a design to test, not a result) and
-#                     `mjx-robust stress-test DIR --samples N` (N: that default size; the mode pass included);
-#                     the scenarios are split over two lanes (S1, S2).
+#                     and --cpu-episodes (CPU MuJoCo rows).
+# The runs share one persistent compilation cache, $WORK/xla_cache (XLA_CACHE to choose another).
 # Each part has its own timeout (T_* below), never past DEADLINE_S; a part stopped by it is
 # reported as such with what it had done (rounds finished, sizes measured).
 set -u
@@ -38,13 +42,15 @@ set -u
 SMOKE=${SMOKE:-0}
 DEADLINE_S=${DEADLINE_S:-500}
 PY=${PY:-python3}
-ROWS=${ROWS:-push f16 round bench stress}
+ROWS=${ROWS:-push f16 stress round bench}
+LANES=${LANES:-0}
 WORK=${WORK:-${TMPDIR:-/tmp}/gpu_targets}
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$REPO" || exit 1
 T0=$(date +%s)
 rm -rf "$WORK"
 mkdir -p "$OUT/benchmarks/gpu" "$WORK/logs" "$WORK/runs" "$WORK/bench" || exit 1
+export MJX_ROBUST_CACHE_DIR=${XLA_CACHE:-$WORK/xla_cache}
 : > "$WORK/timings.jsonl"
 
 # -- environment -----------------------------------------------------------------------------
@@ -104,45 +110,45 @@ smoke_sets() { "$PY" scripts/gpu_targets.py smoke-sets "$1"; }
 
 if [ "$SMOKE" = 1 ]; then
   STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 formation-5}
-  # on a (shared, slow) CPU the processes share compiled functions through JAX's persistent cache
-  export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-${TMPDIR:-/tmp}/gpu_targets_smoke_jax_cache}
   read -r -a PUSH_SET <<< "$(smoke_sets push-franka)"
   read -r -a F16_SET <<< "$(smoke_sets f16-gcas)"
   STRESS_N=2000; PUSH_STRESS_N=16
   ROUND=(--scenario search-3v5 --mode failures --sizes 10,20 --substeps 2 --repeats 1 --set duration=2.0)
   BENCH=(--sizes 1 --grad-sizes 1 --modes forward,grad_design --repeats 1 --cpu-episodes 1 --budget-s 200 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
-  T_PUSH=900; T_F16=600; T_ROUND=300; T_BENCH=600; T_SMALL=400; T_STRESS=300; T_BATCH=400
+  T_PUSH=900; T_PUSH2=600; T_F16=600; T_F162=600; T_ROUND=300; T_BENCH=600; T_STRESS=300; T_BATCH=400
   BATCH_SCENARIO=${BATCH_SCENARIO:-toy-gaussian}; BATCH_SEEDS=${BATCH_SEEDS:-0,1}
   BATCH_SET=()
   want batch && read -r -a BATCH_SET <<< "$(smoke_sets "$BATCH_SCENARIO") --set before_rounds=0"
 else
   STRESS_SCENARIOS=${STRESS_SCENARIOS:-search-6v10 search-12v20 grid-14 grid-57 formation-5 formation-10 f16-gcas}
   PUSH_SET=(); F16_SET=()
-  STRESS_N=$("${CLI[@]}" defaults stress_samples); PUSH_STRESS_N=$STRESS_N
+  STRESS_N=$("${CLI[@]}" defaults stress_samples); PUSH_STRESS_N=$("$PY" -c "import mjx_robust as m; print(m.scenarios.load('push-franka').config.stress_samples)")
   ROUND=(--scenario search-6v10 --mode failures --sizes 10,100,1000,10000 --substeps 10 --repeats 3)
   # sizes in the order measured: the extremes first, so a budget that runs out drops B=1024
   BENCH=(--sizes 1,256,4096,1024 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
-  T_PUSH=330; T_F16=330; T_ROUND=120; T_BENCH=300; T_SMALL=90; T_STRESS=60; T_BATCH=200
+  T_PUSH=${T_PUSH:-300}; T_PUSH2=${T_PUSH2:-150}; T_F16=${T_F16:-150}; T_F162=${T_F162:-90}; T_ROUND=120; T_BENCH=300; T_STRESS=${T_STRESS:-150}; T_BATCH=200
   BATCH_SCENARIO=${BATCH_SCENARIO:-search-6v10}; BATCH_SEEDS=${BATCH_SEEDS:-0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15}
   # before_rounds=0: the batch shares the main rounds' compiled round; each seed's before-repair
   # phase is still its own run_scenario engine (one compile per seed), which would dominate here
   BATCH_SET=(--set "rounds=${BATCH_ROUNDS:-20}" --set before_rounds=0)
 fi
-# a design to stress-test, not a result: one round, no before-repair phase
-SMALL_SET=(--set rounds=1 --set quench_rounds=0 --set before_rounds=0)
-
 lane_push() {
   want push || return 0
   local dir=$WORK/runs/push-franka-mala-s0
-  timed push_mala "$T_PUSH" "${CLI[@]}" run push-franka --method mala --seed 0 --out "$dir" --no-record "${PUSH_SET[@]}"
-  if want stress && [ -f "$dir/summary.json" ]; then
-    timed stress_push-franka "$T_STRESS" "${CLI[@]}" stress-test "$dir" --samples $PUSH_STRESS_N --batch 4096
+  timed push_mala "$T_PUSH" "${CLI[@]}" run push-franka --method mala --seed 0 --out "$dir" --no-record --quiet "${PUSH_SET[@]}"
+  [ -f "$dir/summary.json" ] || return 0
+  timed push_mala_cached "$T_PUSH2" "${CLI[@]}" run push-franka --method mala --seed 1 --out "$WORK/runs/push-franka-mala-s1" --no-record --quiet "${PUSH_SET[@]}"
+  if want stress; then
+    timed stress_push-franka "$T_STRESS" "${CLI[@]}" stress-test "$dir" --samples $PUSH_STRESS_N
   fi
 }
 
 lane_f16() {
   want f16 || return 0
-  timed f16_mala "$T_F16" "${CLI[@]}" run f16-gcas --method mala --seed 0 --out "$WORK/runs/f16-gcas-mala-s0" --no-record "${F16_SET[@]}"
+  local dir=$WORK/runs/f16-gcas-mala-s0
+  timed f16_mala "$T_F16" "${CLI[@]}" run f16-gcas --method mala --seed 0 --out "$dir" --no-record --quiet "${F16_SET[@]}"
+  [ -f "$dir/summary.json" ] || return 0
+  timed f16_mala_cached "$T_F162" "${CLI[@]}" run f16-gcas --method mala --seed 1 --out "$WORK/runs/f16-gcas-mala-s1" --no-record --quiet "${F16_SET[@]}"
 }
 
 lane_bench() {
@@ -150,25 +156,16 @@ lane_bench() {
   timed bench_push "$T_BENCH" "$PY" scripts/bench_push.py "${BENCH[@]}" --out "$WORK/bench"
 }
 
-stress_one() {  # SCENARIO: a one-round run, then its stress test
-  local s=$1 dir=$WORK/runs/$1-small sets=()
-  [ "$SMOKE" = 1 ] && read -r -a sets <<< "$(smoke_sets "$s")"
-  timed "small_run_$s" "$T_SMALL" "${CLI[@]}" run "$s" --method mala --seed 0 --out "$dir" --no-record --quiet "${sets[@]}" "${SMALL_SET[@]}"
-  if [ -f "$dir/summary.json" ]; then
-    timed "stress_$s" "$T_STRESS" "${CLI[@]}" stress-test "$dir" --samples $STRESS_N
-  else
-    echo "{\"name\": \"stress_$s\", \"skipped\": \"its one-round run did not finish\", \"t_start_s\": $(($(date +%s) - T0))}" >> "$WORK/timings.jsonl"
-  fi
+lane_round() {
+  want round || return 0
+  timed round_search "$T_ROUND" "$PY" scripts/bench_round.py "${ROUND[@]}" --json "$WORK/bench/bench_round.json"
 }
 
-lane_stress() {  # ROUND_FIRST SCENARIO...
-  local first=$1 s
-  shift
-  if [ "$first" = 1 ] && want round; then
-    timed round_search "$T_ROUND" "$PY" scripts/bench_round.py "${ROUND[@]}" --json "$WORK/bench/bench_round.json"
-  fi
+lane_stress() {  # one process: every scenario's stress test, cold then warm
   want stress || return 0
-  for s in "$@"; do stress_one "$s"; done
+  local scen
+  scen=$(echo "$STRESS_SCENARIOS" | tr ' ' ',')
+  timed stress_bench "$T_STRESS" "$PY" scripts/bench_stress.py --scenarios "$scen" --samples "$STRESS_N" --json "$WORK/bench/bench_stress.json"
 }
 
 lane_batch() {  # one seed alone, then BATCH_SEEDS as one batch (the same settings)
@@ -178,30 +175,27 @@ lane_batch() {  # one seed alone, then BATCH_SEEDS as one batch (the same settin
   timed batch_many "$T_BATCH" "${CLI[@]}" matrix "$BATCH_SCENARIO" --seeds "$BATCH_SEEDS" --batch --runs "$WORK/matrix_batch" "${m[@]}"
 }
 
-# the stress scenarios over two lanes: the first (with the round bench) gets the first half
-read -r -a ALL_STRESS <<< "$STRESS_SCENARIOS"
-HALF=$(((${#ALL_STRESS[@]} + 1) / 2))
-lane_push > "$WORK/logs/lane_push.log" 2>&1 &
-PIDS=($!)
-lane_f16 > "$WORK/logs/lane_f16.log" 2>&1 &
-PIDS+=($!)
-lane_bench > "$WORK/logs/lane_bench.log" 2>&1 &
-PIDS+=($!)
-lane_stress 1 "${ALL_STRESS[@]:0:$HALF}" > "$WORK/logs/lane_s1.log" 2>&1 &
-PIDS+=($!)
-lane_stress 0 "${ALL_STRESS[@]:$HALF}" > "$WORK/logs/lane_s2.log" 2>&1 &
-PIDS+=($!)
-lane_batch > "$WORK/logs/lane_batch.log" 2>&1 &
-PIDS+=($!)
-wait "${PIDS[@]}"
+LANE_FNS=(lane_push lane_f16 lane_stress lane_round lane_bench lane_batch)
+if [ "$LANES" = 1 ]; then
+  PIDS=()
+  for f in "${LANE_FNS[@]}"; do
+    "$f" > "$WORK/logs/$f.log" 2>&1 &
+    PIDS+=($!)
+  done
+  wait "${PIDS[@]}"
+else
+  for r in $ROWS; do  # in the order ROWS names them
+    case " ${LANE_FNS[*]} " in *" lane_$r "*) "lane_$r" > "$WORK/logs/lane_$r.log" 2>&1 ;; *) echo "[gpu_targets] no row $r" ;; esac
+  done
+fi
 cat "$WORK/logs/"lane_*.log
 
 # -- summary, then one tar of everything small ------------------------------------------------
 TOTAL=$(($(date +%s) - T0))
 "$PY" scripts/gpu_targets.py summary "$WORK" --out "$OUT/benchmarks/gpu" --total-s "$TOTAL" --smoke "$SMOKE" --rows "$ROWS" \
-  --stress-scenarios "$STRESS_SCENARIOS" --deadline-s "$DEADLINE_S" --batch-scenario "$BATCH_SCENARIO" --batch-seeds "$BATCH_SEEDS"
+  --stress-scenarios "$STRESS_SCENARIOS" --deadline-s "$DEADLINE_S" --batch-scenario "$BATCH_SCENARIO" --batch-seeds "$BATCH_SEEDS" --lanes "$LANES"
 SUMMARY_RC=$?
 cp "$OUT/benchmarks/gpu/summary.json" "$OUT/benchmarks/gpu/README.md" "$WORK/" 2>/dev/null
-tar czf "$OUT/gpu_targets_logs.tar.gz" -C "$(dirname "$WORK")" --exclude='checkpoint.npz' --exclude='*.rrd' "$(basename "$WORK")"
+tar czf "$OUT/gpu_targets_logs.tar.gz" -C "$(dirname "$WORK")" --exclude='checkpoint.npz' --exclude='*.rrd' --exclude=xla_cache "$(basename "$WORK")"
 echo "[gpu_targets] total ${TOTAL} s (+ summary and tar $(($(date +%s) - T0 - TOTAL)) s); $OUT/benchmarks/gpu/README.md, $OUT/gpu_targets_logs.tar.gz ($(du -h "$OUT/gpu_targets_logs.tar.gz" | cut -f1))"
 exit $SUMMARY_RC

@@ -46,12 +46,7 @@ def test_summary_names_each_row_its_card_and_what_stopped_it(targets, tmp_path):
         _timing("f16_mala", wall=52.5, timeout=330),
         _timing("round_search", wall=40.0, timeout=120),
         _timing("bench_push", wall=200.0, timeout=300),
-        _timing("small_run_search-6v10", wall=20.0),
-        _timing("stress_search-6v10", wall=9.0),
-        _timing("small_run_formation-5", wall=20.0),
-        _timing("stress_formation-5", rc=2, wall=9.0),
-        _timing("small_run_formation-10", rc=1, wall=20.0),
-        {"name": "stress_formation-10", "skipped": "its one-round run did not finish", "t_start_s": 100},
+        _timing("stress_bench", rc=124, wall=60.0, timed_out=True, timeout=60),
     ]
     work.mkdir()
     (work / "timings.jsonl").write_text("".join(json.dumps(t) + "\n" for t in timings))
@@ -83,13 +78,12 @@ def test_summary_names_each_row_its_card_and_what_stopped_it(targets, tmp_path):
     _write(
         work / "bench" / "bench_push_gpu.json", {"device": {**gpu, "host": "h"}, "steps_per_episode": 100, "command": command, "rows": rows}
     )
-    _write(
-        work / "runs" / "search-6v10-small" / "stress_test.json",
-        {"samples": 100000, "wall_time_s": 4.2, "device": gpu, "failure_modes": {"wall_time_s": 1.5, "summary": "failures by mode [9]"}},
-    )
+    stress_rows = [
+        {"scenario": "search-6v10", "samples": 100000, "batch": 10000, "cold_s": 4.2, "warm_s": 0.5, "compile_s": 1.3, "failure_rate": 0.3},
+        {"scenario": "formation-5", "error": "JaxRuntimeError: cuSolver"},
+    ]  # formation-10: the part's timeout came first
+    _write(work / "bench" / "bench_stress.json", {"device": gpu, "rows": stress_rows})
     (work / "logs").mkdir()
-    (work / "logs" / "stress_formation-5.log").write_text("mjx-robust: error: the stress test failed on the device: cuSolver\n")
-    (work / "logs" / "small_run_formation-10.log").write_text("Traceback\nValueError: boom\n")
     out = tmp_path / "out"
     args = [
         "summary",
@@ -130,12 +124,13 @@ def test_summary_names_each_row_its_card_and_what_stopped_it(targets, tmp_path):
     cpu = next(c for c in doc["checks"] if "--cpu-episodes 5" in c["target"])
     assert cpu["status"] == "met" and cpu["measured_s"] == 1.0 and cpu["card"].startswith("host CPU")
     s = next(c for c in doc["checks"] if c["target"].startswith("search-6v10 stress test"))
-    assert s["status"] == "met" and s["measured_s"] == 4.2 and s["modes_s"] == 1.5 and s["process_wall_s"] == 9.0
-    f5 = [c for c in doc["checks"] if c["target"].startswith("formation-5 stress test")]
-    assert f5[0]["status"].startswith("not met (exit 2: mjx-robust: error: the stress test failed on the device")
-    assert f5[1]["status"].startswith("met (exit 2, 1 line(s)")  # no crash: exit 2 with one line
-    f10 = [c for c in doc["checks"] if c["target"].startswith("formation-10 stress test")]
-    assert all(c["status"] == "not measured (its one-round run did not finish)" for c in f10) and f10[0]["card"] is None
+    assert (
+        s["status"].startswith("met (100000 samples; warm 0.5 s") and s["measured_s"] == 4.2 and s["card"] == "NVIDIA H100 80GB HBM3 (gpu)"
+    )
+    f5 = next(c for c in doc["checks"] if c["target"].startswith("formation-5 stress test"))
+    assert f5["status"] == "not met (JaxRuntimeError: cuSolver)" and f5["measured_s"] is None
+    f10 = next(c for c in doc["checks"] if c["target"].startswith("formation-10 stress test"))
+    assert f10["status"] == "not measured (stopped by its timeout before this scenario)" and f10["card"] is None
     md = (out / "README.md").read_text()
     assert "| target | card | limit s | measured s | status |" in md and "NVIDIA H100 80GB HBM3 (gpu)" in md
     assert md.count("\n| ") >= len(doc["checks"]) + 1
@@ -161,17 +156,12 @@ def test_smoke_mode_runs_one_row_on_the_cpu(tmp_path):
     assert doc["smoke"] is True and doc["rows"] == ["stress"]
     by_status = {c["target"].split(": ", 1)[1].split(",")[0]: c["status"] for c in doc["checks"]}
     stress = next(c for c in doc["checks"] if "toy-gaussian stress test" in c["target"])
-    assert stress["measured_s"] > 0 and stress["status"] in ("met", "not met") and stress["card"] == "cpu (cpu)"
-    assert stress["modes"].startswith("failures by mode")
+    assert stress["measured_s"] > 0 and stress["status"].split(" (")[0] in ("met", "not met") and stress["card"] == "cpu (cpu)"
+    assert stress["samples"] == 2000 and stress["compiles_warm"] == 0  # the warm call compiled nothing
     assert by_status["push-franka MALA"] == "not measured (row not selected: ROWS)"
     with tarfile.open(out / "gpu_targets_logs.tar.gz") as tar:
         names = tar.getnames()
-    assert {
-        "work/timings.jsonl",
-        "work/summary.json",
-        "work/logs/stress_toy-gaussian.log",
-        "work/runs/toy-gaussian-small/stress_test.json",
-    } <= set(names)
+    assert {"work/timings.jsonl", "work/summary.json", "work/logs/stress_bench.log", "work/bench/bench_stress.json"} <= set(names)
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["README.md", "gpu_targets_logs.tar.gz", "summary.json"]
 
 
