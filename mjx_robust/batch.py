@@ -16,21 +16,18 @@ phase is each run's own (run_scenario's predict engine, compiled once per run): 
 rounds are batched.
 
 What it uses of :class:`mjx_robust.engine.Engine`: ``Engine(problem, config)``, ``init(key)``,
-``place(state)``, ``round_inputs(key, k)``, the data sets ``test_set(key)`` and, where the engine
-has it, ``validation_set(key)``, the raw round ``_round(state, *round_inputs, *data sets) ->
+``place(state)``, ``round_inputs(key, k)``, the data sets ``test_set(key)`` and
+``validation_set(key)``, the raw round ``_round(state, *round_inputs, *data sets) ->
 (state, diagnostics)`` (vmapped here; the call :meth:`Engine.run` makes), ``mesh`` (None: one
 device), and that the state is a pytree whose leaves all carry the run (no leaf shared between
 seeds). Of :mod:`mjx_robust.runner`: ``_check_folder``, ``_request``, ``run_scenario`` (which
-finishes a folder whose checkpoint is at the last round) and, where they exist (the run-folder
-identity and locks of main after 8597de2), ``run_identity``, ``check_run_sizes``,
-``_check_step_sizes`` and ``RunFolder.lock``: the fallbacks marked "older runner" go once both
-sides are merged.
+finishes a folder whose checkpoint is at the last round), ``resume_point``, ``run_identity``,
+``check_run_sizes`` and ``_check_step_sizes``; of :mod:`mjx_robust.runfolder`, ``RunFolder.lock``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import inspect
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -82,10 +79,7 @@ def batched_round(engine: Engine, keys: Sequence[jax.Array], k: int) -> tuple[Ca
 
 def data_sets(engine: Engine, key: jax.Array) -> tuple[Any, ...]:
     """The fixed data sets a run passes to every round after ``round_inputs`` (as :meth:`Engine.run` does)."""
-    sets = (engine.test_set(key),)
-    if hasattr(engine, "validation_set"):  # older engine: the test set only
-        sets += (engine.validation_set(key),)
-    return sets
+    return (engine.test_set(key), engine.validation_set(key))
 
 
 def _round_args(engine: Engine, keys: Sequence[jax.Array], k: int, axes: tuple[int | None, ...]) -> tuple[Any, ...]:
@@ -131,8 +125,7 @@ def run_batch(
     request_overrides = {**base, **({"method": method} if method is not None else {})}
     scenario = load(scenario_name, **request_overrides)
     cfg = scenario.config
-    if hasattr(runner, "check_run_sizes"):  # older runner: no size limits
-        runner.check_run_sizes(cfg)
+    runner.check_run_sizes(cfg)
     engine = Engine(scenario.problem, cfg)
     if engine.mesh is not None:
         raise ConfigError(
@@ -140,10 +133,9 @@ def run_batch(
             "pass --set devices=1"
         )
     run_folders = [RunFolder(f) for f in folders]
-    identity = getattr(runner, "run_identity", None)  # older runner: checkpoints carry no identity
 
     def ident(seed: int) -> dict[str, str]:
-        return {} if identity is None else {"identity": identity(scenario, seed)}
+        return {"identity": runner.run_identity(scenario, seed)}
 
     summaries: dict[int, dict[str, Any]] = {}
     todo: list[int] = []
@@ -154,14 +146,13 @@ def run_batch(
         else:
             todo.append(i)
     with contextlib.ExitStack() as locks:
-        if hasattr(RunFolder, "lock"):  # older runner: no folder locks
-            for i in todo:
-                locks.enter_context(run_folders[i].lock("mjx-robust matrix --batch"))
+        for i in todo:
+            locks.enter_context(run_folders[i].lock("mjx-robust matrix --batch"))
         for i in todo:  # again, now that no other writer can change them
             if runner._check_folder(run_folders[i], scenario, seeds[i], resume=True) is not None:
                 raise RunDirError(f"{run_folders[i].path} was finished by another process meanwhile; run the same command again")
         batch_info = _batched_rounds(
-            runner, engine, scenario, cfg, run_folders, seeds, todo, scenario_name, method, request_overrides, imports, ident, log
+            runner, engine, scenario, cfg, run_folders, seeds, todo, scenario_name, method, request_overrides, ident, log
         )
 
     for i in todo:  # the before-repair phase, the results and the summary, as a separate run writes them
@@ -174,7 +165,7 @@ def run_batch(
     return [summaries[i] for i in range(len(seeds))]
 
 
-def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, scenario_name, method, request_overrides, imports, ident, log):
+def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, scenario_name, method, request_overrides, ident, log):
     """The main rounds of the runs ``todo``, batched by the round they stand at, checkpointed per run after
     each; returns each run's batch (its seeds, its index in it, the round it started at, its time)."""
     # where each unfinished run stands: fresh, or its checkpoint
@@ -186,10 +177,7 @@ def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, sce
         folder = run_folders[i]
         folder.prepare()
         if not folder.request.exists():
-            if "imports" in inspect.signature(runner._request).parameters:  # older runner: the folder names the plugins
-                request = runner._request(scenario_name, method, seeds[i], request_overrides, imports)
-            else:
-                request = runner._request(scenario_name, method, seeds[i], request_overrides)
+            request = runner._request(scenario_name, method, seeds[i], request_overrides)
             io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
 
     groups: dict[int, list[int]] = {}
@@ -226,8 +214,7 @@ def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, sce
                     hist[i][name].append(row[name])
                 folder = run_folders[i]
                 mine = jax.tree.map(lambda leaf, b=b: leaf[b], host_state)
-                if hasattr(runner, "_check_step_sizes"):  # older runner: no such check
-                    runner._check_step_sizes(mine, k, cfg)  # before the checkpoint, as a single run does
+                runner._check_step_sizes(mine, k, cfg)  # before the checkpoint, as a single run does
                 folder.append_round(k, {name: row[name] for name in HISTORY_KEYS}, durable=durable)
                 folder.write_checkpoint(mine, k + 1, starts[i][3] + now - t0, durable=durable, **ident(seeds[i]))
             if durable:

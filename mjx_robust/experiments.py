@@ -191,7 +191,7 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
     pending = list(todo)
     running: list[tuple[subprocess.Popen, Path]] = []
     failed = []
-    # the runs are in their own sessions (a terminal's Ctrl-C reaches them once, through us): SIGTERM
+    # each run leads its own process group (setsid: a terminal's Ctrl-C reaches it once, through us): SIGTERM
     # to the matrix is passed on to them too, and the matrix waits for them, so none is left running
     previous_term = None
     if threading.current_thread() is threading.main_thread():

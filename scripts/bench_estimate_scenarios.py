@@ -18,7 +18,7 @@ Agreement: ``mc_in_interval`` (the reference rate lies in the estimator's 95 % i
 Clopper-Pearson interval excludes 0 and its relative half-width is below 1.
 
     nice -n 10 python scripts/bench_estimate_scenarios.py --mc 20000 --budget 5000 --out benchmarks/estimators
-    # on a GPU (the lead): . scripts/gpu_env.sh && python scripts/bench_estimate_scenarios.py --mc 1000000 --budget 100000 \\
+    # on a CUDA machine: . scripts/gpu_env.sh && python scripts/bench_estimate_scenarios.py --mc 1000000 --budget 100000 \\
     #     --mc-batch 50000 --out benchmarks/estimators --tag gpu
 
 writes ``scenarios[-TAG].json`` and ``scenarios[-TAG].md`` into ``--out``.

@@ -23,15 +23,15 @@ engine and runs ``--rounds + 1`` rounds of Algorithm 1 through ``Engine.step``
 
 Scenario names are registry names, optionally with overrides after a colon
 (``search-6v10:duration=50,tempering=0``); ``search-6v10-ref`` is search-6v10 at the
-reference's launch settings (arena 6.4 x 4.0 m, 50 s, no tempering), the issue-13
-command. The steady rounds are rounds 2.. of the run's kernel plan (sampling rounds,
+reference's launch settings (arena 6.4 x 4.0 m, 50 s, no tempering), as in the
+``--full-run`` command below. The steady rounds are rounds 2.. of the run's kernel plan (sampling rounds,
 quenching starts later).
 
 ``--compare REV`` checks out REV in a temporary ``git worktree`` and runs the same
-measurements there, in the same session, with this script (it uses only APIs that
+measurements there, back to back with this tree's, with this script (it uses only APIs that
 exist at 3f4af5a as well: ``scenarios.load``, ``Engine.init/test_set/step``,
 ``stress.stress_costs``), and prints the ratios REV / this tree.
-``--full-run`` runs, per tree, the issue's command
+``--full-run`` runs, per tree, the whole-process command
 
     mjx-robust run search-6v10 --method METHOD --seed 0 --out DIR --set width=6.4
         --set height=4.0 --set duration=50 --set tempering=0 --no-record
@@ -351,7 +351,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3, help="steady rounds timed after the first (default 3)")
     ap.add_argument("--stress-samples", type=int, default=2000)
     ap.add_argument("--compare", metavar="REV", help="also run on commit REV (temporary git worktree) and print ratios")
-    ap.add_argument("--full-run", action="store_true", help="time the issue-13 search-6v10 command end to end")
+    ap.add_argument("--full-run", action="store_true", help="time the search-6v10 command end to end")
     ap.add_argument("--full-run-methods", default="mala", help="methods for --full-run (default mala; e.g. mala,rmh)")
     ap.add_argument("--timeout", type=float, default=3600, help="per process, seconds")
     ap.add_argument("--json", help="write all rows here")

@@ -8,7 +8,8 @@
 #
 # Environment:
 #   OUT         results folder (required; created): $OUT/gpu_targets_logs.tar.gz and
-#               $OUT/benchmarks/gpu/{summary.json,README.md} (copy those two into benchmarks/gpu/)
+#               $OUT/benchmarks/gpu/{summary.json,README.md} (to keep them, copy the two into a benchmarks
+#               folder and list them in its README)
 #   SMOKE=1     tiny sizes everywhere (a test of the script on a CPU; the figures mean nothing)
 #   NO_WHEELS=1 do not install the wheel bundle .whl/ (use this Python's packages)
 #   PY          the Python (default python3)

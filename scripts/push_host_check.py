@@ -5,7 +5,7 @@ settings), ``J`` and ``dJ/d(z, F, h, r, m, mu, h_com)`` through :meth:`PushEpiso
 episode traced into the caller (``inline``) and run as one separately compiled host call
 (``host``); prints both, the largest differences and each mode's first-call (compile) time.
 
-    python scripts/push_host_check.py --out benchmarks/push/push_host_check.json
+    python scripts/push_host_check.py --out runs/push_host_check.json
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""scripts/bench_push.py --cpu-episodes N: the CPU MuJoCo rows (issue 23: it crashed with
+"""scripts/bench_push.py --cpu-episodes N: the CPU MuJoCo rows (they once crashed with
 ``TypeError: 'PushParams' object is not subscriptable``), on one episode and no MJX row."""
 
 import importlib.util

@@ -56,7 +56,7 @@ _RUNS: dict = {}
 
 
 def runs(method: str, cell: str):
-    """The 100 repeats of ``method`` on ``cell`` (computed once per session)."""
+    """The 100 repeats of ``method`` on ``cell`` (computed once per test process)."""
     if (method, cell) not in _RUNS:
         design, _ = CELLS[cell]
         cfg = dict(CONFIG[method])

@@ -1,4 +1,4 @@
-"""scripts/gpu_targets.sh (issue 23's GPU measurements in one call) and its summary.
+"""scripts/gpu_targets.sh (the scenarios' GPU measurements in one call) and its summary.
 
 The summary is checked on a made-up scratch folder (timeouts, failed parts, a formation stress
 test that exits 2 with one line, a part that never started); the script itself runs in its SMOKE

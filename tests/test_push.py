@@ -229,7 +229,7 @@ def test_cost_gradient_agrees_with_a_regression_slope_on_a_smooth_push(setup, co
     F; for mu, the rougher one, within a factor of 4 (measured: autodiff 1.25, Theil-Sen slope
     0.45, least-squares slopes 0.44 to 1.1 depending on the window, central differences on CPU
     MuJoCo 0.8 to 1.4 depending on the step, with 5 solver iterations; with 10, autodiff 1.29 and
-    Theil-Sen 0.23 on a +-0.045 window: benchmarks/push.md, scripts/push_gradcheck.py).
+    Theil-Sen 0.23 on a +-0.045 window: benchmarks/push/README.md, scripts/push_gradcheck.py).
     """
     _, xs, ys, values, gx, gy = cost_grads
     task = setup.episode.task

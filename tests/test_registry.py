@@ -65,7 +65,7 @@ def test_a_scenario_registered_from_a_file_outside_the_package_lists_runs_and_st
     out = tmp_path / "run"
     assert main(["run", "my-quadratic", "--import", str(plugin), "--out", str(out), "--set", "offset=0.5", "--quiet", "--no-record"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    # a run folder names no code to run (issue 25): a later command imports the plugin again itself
+    # a run folder names no code to run: a later command imports the plugin again itself
     assert "imports" not in summary and summary["params"]["offset"] == 0.5
     assert "imports" not in json.loads((out / "run.json").read_text())
     assert main(["stress-test", str(out), "--samples", "200", "--import", str(plugin)]) == 0

@@ -1,4 +1,4 @@
-"""The run-folder defects of issue 17, one test each (each fails on the code before the fix).
+"""Run-folder defects, one test each (each fails on the code before the fix).
 
 Every test works on copies of the shared tiny runs (``finished_run``, ``interrupted_run`` in
 conftest.py) and calls the CLI in-process.

@@ -1,4 +1,4 @@
-"""Fault injection on run folders (issue 17): every file of a finished and of an interrupted run is
+"""Fault injection on run folders: every file of a finished and of an interrupted run is
 truncated, bit-flipped, deleted or made unreadable, then every command is run on a copy. Each must
 either work (and give the undamaged run's result) or end in one line and exit 2; none may change a
 result the finished run already had, and none may end in a traceback.

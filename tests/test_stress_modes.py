@@ -1,6 +1,6 @@
-"""The stress test's failure-mode pass: bounded batches (issue 23: a vmapped eigen-decomposition of
+"""The stress test's failure-mode pass: bounded batches (a vmapped eigen-decomposition of
 every observed failure at once crashed cuSolver at 1e5 samples), equal results whatever the batch,
-the observed failures' own modes and the line in words (issue 22), and a failing device.
+the observed failures' own modes and the line in words, and a failing device.
 
 All on the shared tiny toy-gaussian run (``finished_run``), whose problem is wrapped so that each
 compiled call of its cost reports how many samples it got.

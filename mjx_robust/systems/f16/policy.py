@@ -14,7 +14,7 @@ A design is a dict PyTree of *normalised* parameters, every one uniform on
   from ``[-B, B]`` to ``[threshold_low_ft, threshold_high_ft]`` (default 500 to
   2000 ft) and held at those ends outside the box.
 
-Why these defaults (measurements: ``benchmarks/f16.md``, "Parametrisation"):
+Why these defaults (measurements: ``benchmarks/f16/README.md``, "Parametrisation"):
 
 * ``output_gain`` 0.5: a prior design is a *small* correction to the GCAS, as a
   residual controller should start -- over prior designs and flight states the

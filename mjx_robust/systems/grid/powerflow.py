@@ -23,7 +23,7 @@ Precision: the solve runs in JAX's default float, float32 unless ``jax_enable_x6
 is on; it does not switch precision by itself (``jax.enable_x64`` cannot be
 entered inside a traced function). Measured against PYPOWER's ``runpf`` on case14
 and case57, nominal plus every connected single and 60 double outages
-(``benchmarks/grid_powerflow.py``): float64 agrees to 3e-14 (|V|, angle, slack and
+(``benchmarks/grid/grid_powerflow.py``): float64 agrees to 3e-14 (|V|, angle, slack and
 generator injections); float32 to 1e-5 p.u. in |V|, 8e-6 rad, 2e-5 p.u. in the
 injections. The 1e-6 validation therefore runs in float64; the MCMC scenarios run
 in float32, where the cost is accurate to ~1e-3 (L = 100 times the error).

@@ -30,7 +30,7 @@ on the IEEE 14- and 57-bus cases from MATPOWER (as PYPOWER ships them):
 
 The power flow runs in JAX's default float (float32 unless ``JAX_ENABLE_X64=1``);
 float32 is accurate to about 1e-5 p.u., ample for the cost (see
-``benchmarks/grid.md``).
+``benchmarks/grid/README.md``).
 """
 
 from __future__ import annotations
