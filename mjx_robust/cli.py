@@ -33,9 +33,9 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from mjx_robust import scenarios, xla_cpu
-from mjx_robust.claims import PAPER_SCENARIOS
-from mjx_robust.config import ESTIMATE_BUDGET, METHODS, STRESS_SAMPLES, config_defaults, matrix_defaults
+from mjx_robust.config import ESTIMATE_BUDGET, METHODS, QUICK_STRESS_SAMPLES, STRESS_SAMPLES, config_defaults, matrix_defaults
 from mjx_robust.errors import MjxRobustError
+from mjx_robust.paper.claims import PAPER_SCENARIOS
 
 __all__ = ["main"]
 
@@ -197,7 +197,7 @@ def _cmd_estimate(args) -> int:
 
 
 def _cmd_sanity(args) -> int:
-    from mjx_robust import sanity
+    from mjx_robust.paper import sanity
     from mjx_robust.runfolder import check_output_path, write_json
 
     overrides = parse_sets(args.set or [])
@@ -291,9 +291,14 @@ def _cmd_report(args) -> int:
             figures.setdefault(label, path)
     expected = expected_runs(PAPER_SCENARIOS) if args.expect == "paper" else None
     reasons = read_json(args.missing) if args.missing else None
-    text = markdown_report(records, title=args.title, figures=figures, claims=args.claims, expected=expected, missing_reasons=reasons)
+    sections = []
+    if args.claims:
+        from mjx_robust.paper.report import claims_markdown
+
+        sections.append(claims_markdown(records))
+    text = markdown_report(records, title=args.title, figures=figures, sections=sections, expected=expected, missing_reasons=reasons)
     if args.efficacy:
-        from mjx_robust.efficacy import efficacy_markdown, efficacy_row
+        from mjx_robust.paper.efficacy import efficacy_markdown, efficacy_row
 
         text = efficacy_markdown([r for r in map(efficacy_row, records) if r is not None]) + "\n" + text
     if args.out:
@@ -446,7 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_mx.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
     p_mx.add_argument("--tag", default=None, help="suffix of the matrix folder (a variant: RUNS/SCENARIO-TAG)")
     p_mx.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every run (repeatable)")
-    p_mx.add_argument("--stress-samples", type=int, default=STRESS_SAMPLES, help=f"0 = no stress tests (default {STRESS_SAMPLES})")
+    p_mx.add_argument(
+        "--stress-samples", type=int, default=None, help="0 = no stress tests (default: each run's stress_samples, the scenario's own)"
+    )
     p_mx.add_argument("--jobs", type=int, default=1, help="runs at a time, each a process with one XLA CPU thread")
     p_mx.add_argument("--deadline-s", type=float, default=None, help="stop starting runs (and interrupt them) after this many seconds")
     p_mx.add_argument("--record", action="store_true", help="write each run's rerun recording")
@@ -503,7 +510,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_re.add_argument("--runs", default="runs", help="folder of the matrices (default: runs)")
     p_re.add_argument("--out", default=None, help="folder of the report and its figures (default: RUNS/report, RUNS/report-quick)")
     p_re.add_argument("--quick", action="store_true", help="each scenario at its tiny smoke size, in RUNS/SCENARIO-quick")
-    p_re.add_argument("--stress-samples", type=int, default=None, help="default: each scenario's (--quick: 1000)")
+    p_re.add_argument(
+        "--stress-samples",
+        type=int,
+        default=None,
+        help=f"default: each run's stress_samples (--quick: {QUICK_STRESS_SAMPLES} unless its smoke size says)",
+    )
     p_re.add_argument("--jobs", type=int, default=1, help="runs at a time, each a process with one XLA CPU thread")
     p_re.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every run (repeatable)")
     p_re.add_argument("--title", default="Results")

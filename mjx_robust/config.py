@@ -23,9 +23,13 @@ __all__ = [
     "MATRIX_METHODS",
     "MATRIX_SEEDS",
     "ESTIMATE_BUDGET",
+    "SMOKE_RUN",
+    "QUICK_STRESS_SAMPLES",
+    "run_default",
     "config_defaults",
     "matrix_defaults",
     "paper_settings",
+    "settings_variant",
     "parse_value",
     "override",
     "fields_of",
@@ -34,14 +38,31 @@ __all__ = [
 
 #: The paper's methods, each a configuration of one engine.
 METHODS = ("mala", "rmh", "gd", "dr")
-#: Prior samples of a stress test (RunConfig.stress_samples, ``mjx-robust matrix --stress-samples``, sanity).
+#: Prior samples of a stress test where the scenario sets none (RunConfig.stress_samples; sanity). A
+#: stress test, ``matrix`` and ``reproduce`` take each run's own value (:func:`run_default`).
 STRESS_SAMPLES = 100_000
+#: Stress samples of ``mjx-robust reproduce --quick`` where the scenario's smoke size sets none.
+QUICK_STRESS_SAMPLES = 1_000
 #: The experiment matrix: every method, seeds 0-3 (``mjx-robust matrix`` / ``reproduce``,
 #: :mod:`mjx_robust.experiments`, the scripts; ``mjx-robust defaults`` prints them).
 MATRIX_METHODS = METHODS
 MATRIX_SEEDS = (0, 1, 2, 3)
 #: Simulator calls at most of one ``mjx-robust estimate``.
 ESTIMATE_BUDGET = 100_000
+#: The run settings of a scenario's tiny smoke size (``ScenarioSpec.smoke``: the contract test, the
+#: compile test, ``reproduce --quick``) that the families share; each adds its own parameters and
+#: overrides what it needs otherwise (``{**SMOKE_RUN, "n_failures": 3}``).
+SMOKE_RUN = {
+    "rounds": 3,
+    "substeps": 2,
+    "n_designs": 2,
+    "n_failures": 2,
+    "test_samples": 8,
+    "validation_samples": 8,
+    "repair_prior_samples": 2,
+    "stress_samples": 64,
+    "stress_batch": 64,
+}
 AGGREGATES = ("min", "softmin", "mean")
 QUENCH_TARGETS = ("both", "design", "failure")
 REPAIR_OBJECTIVES = ("robust", "paper")
@@ -176,13 +197,28 @@ class RunConfig:
         return cls().replace(**dict(data))
 
 
+def run_default(value: Any, run: RunConfig | Mapping[str, Any], name: str) -> Any:
+    """``value``, or where it is None the run's own ``name`` (``run``: its :class:`RunConfig` or the
+    ``config`` of its ``run.json``). The one place where an option left out on the command line
+    (``stress-test --samples``, ``matrix`` / ``reproduce --stress-samples``) becomes the run's value,
+    which is the scenario's unless ``--set`` changed it."""
+    if value is not None:
+        return value
+    if isinstance(run, RunConfig):
+        return getattr(run, name)
+    if name not in run:
+        raise ConfigError(f"the run's configuration has no {name!r}")
+    return run[name]
+
+
 def config_defaults() -> dict[str, Any]:
     """Every :class:`RunConfig` field's default (before a scenario's own values), without building one."""
     return {f.name: f.default for f in dataclasses.fields(RunConfig)}
 
 
 def matrix_defaults() -> dict[str, str]:
-    """The experiment matrix's defaults as command-line strings (what ``mjx-robust defaults`` prints)."""
+    """The experiment matrix's defaults as command-line strings (what ``mjx-robust defaults`` prints);
+    ``stress_samples`` is that of a scenario that sets none."""
     return {
         "methods": ",".join(MATRIX_METHODS),
         "seeds": ",".join(map(str, MATRIX_SEEDS)),
@@ -194,6 +230,28 @@ def paper_settings() -> dict[str, Any]:
     """The run-config values that turn off what the toolkit adds to the paper's Algorithm 1
     (the repair objective, validation selection, step-size adaptation, monotone quenching)."""
     return {"repair_objective": "paper", "select": "posterior", "adapt_step_size": "none", "quench_monotone": False}
+
+
+def _norm_setting(key: str, value: Any) -> Any:
+    if key == "adapt_step_size" and isinstance(value, bool):
+        return "both" if value else "none"
+    return value
+
+
+def settings_variant(config: Mapping[str, Any] | None) -> str:
+    """Which repair settings a run used, from the ``config`` its summary records, as a label: ``paper
+    settings`` when it has every value of :func:`paper_settings`, else the values where it departs."""
+    cfg = config if isinstance(config, Mapping) else {}
+    paper = paper_settings()
+    if not cfg:
+        return "settings not recorded"
+    # a key absent from a recorded config is an option the run's version did not have: before them
+    # the engine ran the paper's Algorithm 1 (paper_settings() reproduces those runs bit for bit)
+    cfg = {**{k: v for k, v in paper.items() if k not in cfg}, **cfg}
+    differ = {k: cfg[k] for k in paper if _norm_setting(k, cfg[k]) != _norm_setting(k, paper[k])}
+    if not differ:
+        return "paper settings"
+    return "toolkit settings (" + ", ".join(f"{k}={v}" for k, v in differ.items()) + ")"
 
 
 def _is_node(obj: Any) -> bool:

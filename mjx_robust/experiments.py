@@ -32,8 +32,17 @@ import numpy as np
 from mjx_robust import runfolder as io
 from mjx_robust import scenarios as registry
 from mjx_robust.batch import run_batch
-from mjx_robust.claims import claims_by_variant, markdown_claims, settings_variant
-from mjx_robust.config import MATRIX_METHODS, MATRIX_SEEDS, METHODS, STRESS_SAMPLES, RunConfig, fields_of, paper_settings
+from mjx_robust.config import (
+    MATRIX_METHODS,
+    MATRIX_SEEDS,
+    METHODS,
+    QUICK_STRESS_SAMPLES,
+    RunConfig,
+    fields_of,
+    paper_settings,
+    run_default,
+    settings_variant,
+)
 from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.runfolder import RunFolder
 from mjx_robust.runner import run_scenario, stress_test_run
@@ -50,7 +59,6 @@ __all__ = [
     "plot_histograms",
     "report_figures",
     "departures_markdown",
-    "add_coverage",
     "reproduce",
     "expected_runs",
 ]
@@ -72,6 +80,11 @@ def _parse_list(text: str | Sequence, kind, what: str) -> list:
         return [kind(i) for i in items]
     except ValueError:
         raise ConfigError(f"{what}: could not read {text!r}") from None
+
+
+def _stress_samples(folder: RunFolder, samples: int | None) -> int:
+    """The stress samples of a finished run's test: ``samples``, or where it is None the run's own."""
+    return int(run_default(samples, io.read_json(folder.request).get("config", {}), "stress_samples"))
 
 
 def _stress_done(folder: RunFolder, samples: int) -> bool:
@@ -101,7 +114,7 @@ def run_matrix(
     runs: str | os.PathLike = "runs",
     tag: str = "",
     overrides: Mapping[str, Any] | None = None,
-    stress_samples: int = STRESS_SAMPLES,
+    stress_samples: int | None = None,
     record: bool = False,
     jobs: int = 1,
     deadline_s: float | None = None,
@@ -112,7 +125,8 @@ def run_matrix(
     """Run (or resume) every (method, seed) of ``scenario``, then stress-test each; returns the folders.
 
     Finished runs are skipped and stress tests of the asked size are kept, so calling it
-    again after an interruption only does what is missing. With ``batch`` the seeds of each
+    again after an interruption only does what is missing. ``stress_samples`` None: each run's
+    own (the scenario's, or its ``--set stress_samples``); 0: no stress tests. With ``batch`` the seeds of each
     method run as one batch in this process (:func:`mjx_robust.batch.run_batch`: one compiled
     round for all of them, the same folders).
     """
@@ -132,7 +146,7 @@ def run_matrix(
         raise ConfigError(f"--jobs must be >= 1; got {jobs}")
     if batch and jobs != 1:
         raise ConfigError(f"--batch runs the seeds of a method together in this process; it does not combine with --jobs {jobs}")
-    if stress_samples < 0:
+    if stress_samples is not None and stress_samples < 0:
         raise ConfigError(f"--stress-samples must be >= 0; got {stress_samples}")
     overrides = dict(overrides or {})
     registry.import_plugins(list(imports))
@@ -173,15 +187,18 @@ def run_matrix(
     else:
         _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log)
 
-    if stress_samples:
+    if stress_samples != 0:
         for folder in folders:
             rf = RunFolder(folder)
-            if rf.is_finished() and not _stress_done(rf, stress_samples):
+            if not rf.is_finished():
+                continue
+            n = _stress_samples(rf, stress_samples)
+            if not _stress_done(rf, n):
                 if t_end is not None and time.monotonic() > t_end:
                     log("deadline reached before every stress test")
                     break
-                log(f"stress test {folder} ({stress_samples} samples)")
-                stress_test_run(folder, samples=stress_samples)
+                log(f"stress test {folder} ({n} samples)")
+                stress_test_run(folder, samples=n)
     return folders
 
 
@@ -283,7 +300,7 @@ class RunRecord:
     validation: dict[str, Any] | None
     estimate: dict[str, Any] | None
     #: a search plan's uncovered arena, initial and repaired (``{"initial_uncovered", "uncovered"}``),
-    #: filled by :func:`add_coverage` for the claims; None until then
+    #: filled by :func:`mjx_robust.paper.coverage.add_coverage` for the claims; None until then
     coverage: dict[str, Any] | None = None
 
     @property
@@ -601,32 +618,6 @@ def departures_markdown(scenario_names: Sequence[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def add_coverage(records: Sequence[RunRecord], scenario: str = "search-3v5") -> None:
-    """Fill ``coverage`` of the search runs of ``scenario`` that have a populations file: the fraction of the
-    arena no seeker comes within sensing range of, for the run's initial and its repaired design."""
-    from mjx_robust.systems.search.coverage import env_from_params, uncovered_fraction
-
-    for r in records:
-        if r.scenario != scenario or r.coverage is not None:
-            continue
-        rf = RunFolder(r.folder)
-        if not rf.populations.exists():
-            continue
-        try:
-            pops = rf.read_populations()
-            if "design/0" not in pops or "initial_design/0" not in pops:
-                continue
-            params = r.summary.get("params")
-            env = env_from_params(params if isinstance(params, Mapping) else {})
-            r.coverage = {
-                "initial_uncovered": uncovered_fraction(env, pops["initial_design/0"]),
-                "uncovered": uncovered_fraction(env, pops["design/0"]),
-                "grid_spacing_m": 0.05,
-            }
-        except (RunDirError, ConfigError, TypeError, ValueError) as exc:  # the claim's area part stays untested; say why
-            r.coverage = {"error": f"{type(exc).__name__}: {exc}"}
-
-
 def report_figures(records: Sequence[RunRecord], out_dir: str | os.PathLike, link_base: str | os.PathLike | None = None) -> dict[str, str]:
     """The training curves and the stress histograms of each matrix as PNGs in ``out_dir``; returns
     ``{MATRIX:curves|histograms: path}`` (paths relative to ``link_base``, e.g. the report's folder)."""
@@ -653,7 +644,7 @@ def _runs_section(records: Sequence[RunRecord], expected: Sequence[tuple[str, st
     settings) or ``toolkit`` (any other: the defaults)."""
     have: dict[str, set] = {}
     for r in records:
-        have.setdefault(settings_variant(r), set()).add((r.scenario, r.method, r.seed))
+        have.setdefault(settings_variant(r.summary.get("config")), set()).add((r.scenario, r.method, r.seed))
     variants = sorted(have, key=lambda k: (k != "paper settings", k)) or ["(none)"]
     lines = ["## Runs", ""]
     for v in variants:
@@ -678,27 +669,15 @@ def markdown_report(
     *,
     title: str = "Results",
     figures: Mapping[str, str] | None = None,
-    claims: bool = False,
+    sections: Sequence[str] = (),
     expected: Sequence[tuple[str, str, int]] | None = None,
     missing_reasons: Mapping[str, str] | None = None,
 ) -> str:
-    """A report: the claims tables (optional; one per settings variant, then where the defaults differ
-    from the paper), which expected runs are missing and why, then one section per matrix with its
-    table, its figures and the runs it used."""
+    """A report: ``sections`` (markdown, e.g. the paper's claims tables of
+    :func:`mjx_robust.paper.report.claims_markdown`), which expected runs are missing and why, then
+    one section per matrix with its table, its figures and the runs it used."""
     lines = [f"# {title}", "", "Generated by `mjx-robust report` from the run folders listed under each table.", ""]
-    if claims:
-        add_coverage(records)
-        lines += [
-            "## The paper's claims",
-            "",
-            "Each claim is judged on the runs of one settings variant at a time (the runs' recorded repair settings "
-            "against `config.paper_settings()`), so the default matrix and the paper-exact matrix each get a table.",
-            "",
-        ]
-        for label, verdicts in claims_by_variant(records).items():
-            n = sum(settings_variant(r) == label for r in records)
-            lines += [f"### Claims: {label}", "", f"{n} runs.", "", markdown_claims(verdicts, heading_level=4)]
-        lines.append(departures_markdown([r.scenario for r in records]))
+    lines += list(sections)
     if expected is not None:
         lines += _runs_section(records, expected, missing_reasons or {})
     for name, group in _groups(records).items():
@@ -840,9 +819,9 @@ def reproduce(
     (:func:`run_matrix`), its stress tests, the curves and histograms (:func:`report_figures`)
     and a markdown report in ``out`` (default ``RUNS/report``, ``RUNS/report-quick``); returns the report's path.
 
-    ``stress_samples`` defaults to each scenario's own. ``quick`` runs each scenario at its
-    tiny smoke size in ``RUNS/SCENARIO-quick`` (1,000 stress samples unless its smoke size
-    says), to see the whole pipeline work before a full run.
+    ``stress_samples`` None: each run's own, as in :func:`run_matrix`. ``quick`` runs each
+    scenario at its tiny smoke size in ``RUNS/SCENARIO-quick`` (``QUICK_STRESS_SAMPLES`` stress
+    samples unless its smoke size says), to see the whole pipeline work before a full run.
     """
     out = Path(runs) / ("report-quick" if quick else "report") if out is None else Path(out)
     folders = []
@@ -850,8 +829,9 @@ def reproduce(
         spec = registry.spec(name)
         extra = {k: v for k, v in spec.smoke.items() if k != "method"} if quick else {}
         extra.update(overrides or {})
-        n = stress_samples if stress_samples is not None else (int(extra.get("stress_samples", 1000)) if quick else None)
-        n = n if n is not None else registry.load(name, **extra).config.stress_samples
+        n = stress_samples
+        if n is None and quick and "stress_samples" not in extra:
+            n = QUICK_STRESS_SAMPLES
         folders += run_matrix(
             name,
             methods,

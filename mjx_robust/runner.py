@@ -27,7 +27,7 @@ import numpy as np
 
 from mjx_robust import runfolder as io
 from mjx_robust import sharding
-from mjx_robust.config import parse_value
+from mjx_robust.config import ESTIMATE_BUDGET, parse_value, run_default
 from mjx_robust.engine import HISTORY_KEYS, Engine, EngineState, RunResult
 from mjx_robust.errors import ConfigError, RunDirError, ScenarioError
 from mjx_robust.estimate import METHODS, estimate
@@ -539,9 +539,10 @@ def _stress_test_run(
         raise ConfigError(f"--batch must be >= 1; got {batch}")
     summary, scenario, folder = load_run(path)
     cfg = scenario.config
-    n = cfg.stress_samples if samples is None else int(samples)
+    n = int(run_default(samples, cfg, "stress_samples"))
+    batch = int(run_default(batch, cfg, "stress_batch"))
     check_size("stress_samples", n)
-    check_size("stress_batch", int(batch or cfg.stress_batch))
+    check_size("stress_batch", batch)
     problem = scenario.problem
     pops = folder.read_populations()
     where = folder.populations
@@ -556,13 +557,13 @@ def _stress_test_run(
     count = sharding.resolve_device_count(devices, ())  # batches are padded to a multiple of the count
     mesh = sharding.make_mesh(count)
     spec = sharding.chain_sharding(mesh) if mesh is not None else None
-    evaluated = stress_costs(problem, design, key, n, batch or cfg.stress_batch, spec)
+    evaluated = stress_costs(problem, design, key, n, batch, spec)
     report = stress_test(
         problem,
         design,
         key,
         n=n,
-        batch=batch or cfg.stress_batch,
+        batch=batch,
         predicted_failures=failures,
         baseline_design=initial,
         sharding=spec,
@@ -580,9 +581,7 @@ def _stress_test_run(
     )
     if modes and problem.defines_failure:
         t1 = time.perf_counter()
-        report["failure_modes"] = observed_failure_modes(
-            scenario, folder, design, key, n, batch or cfg.stress_batch, spec, failed=evaluated[1]
-        )
+        report["failure_modes"] = observed_failure_modes(scenario, folder, design, key, n, batch, spec, failed=evaluated[1])
         report["failure_modes"]["wall_time_s"] = time.perf_counter() - t1
     if sharding.is_writer():
         io.write_json(folder.stress, report)
@@ -641,7 +640,6 @@ def record_run(path: str | os.PathLike) -> Path:
 ESTIMATE_KEY_SALT = 0xE57  # the estimate's key: fold_in(key(seed), salt)
 ESTIMATE_SAMPLES = "estimate_failures.npz"  # the estimator's failure samples, their weights and modes
 MODES_RECORDING = "modes.rrd"  # one representative failure per mode, drawn by the scenario's recorder
-DEFAULT_ESTIMATE_BUDGET = 100_000
 
 
 def parse_estimate_options(options: Mapping[str, Any]) -> dict[str, Any]:
@@ -734,7 +732,7 @@ def estimate_run(
     path: str | os.PathLike,
     *,
     method: str = "smc",
-    budget: int = DEFAULT_ESTIMATE_BUDGET,
+    budget: int = ESTIMATE_BUDGET,
     seed: int | None = None,
     devices: str | int = "all",
     options: Mapping[str, Any] | None = None,
@@ -760,7 +758,7 @@ def _estimate_run(
     path: str | os.PathLike,
     *,
     method: str = "smc",
-    budget: int = DEFAULT_ESTIMATE_BUDGET,
+    budget: int = ESTIMATE_BUDGET,
     seed: int | None = None,
     devices: str | int = "all",
     options: Mapping[str, Any] | None = None,

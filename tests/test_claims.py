@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_robust.claims import (
+from mjx_robust.config import paper_settings
+from mjx_robust.experiments import RunRecord, markdown_report
+from mjx_robust.paper.claims import (
     ALPHA,
     PAPER_SCENARIOS,
     check_claims,
@@ -26,8 +28,7 @@ from mjx_robust.claims import (
     sign_p,
     tail_error,
 )
-from mjx_robust.config import paper_settings
-from mjx_robust.experiments import RunRecord, markdown_report
+from mjx_robust.paper.report import claims_markdown
 
 K = 20
 METHODS = ("mala", "rmh", "gd", "dr")
@@ -332,7 +333,7 @@ def test_settings_variants_get_a_table_each():
     assert list(by)[0] == "paper settings"
     assert {v.number: v.verdict for v in by["paper settings"]}[11] == "reproduced"
     assert {v.number: v.verdict for v in by[settings_variant(toolkit[0])]}[11] == "refuted"
-    text = markdown_report(paper + toolkit, claims=True)
+    text = markdown_report(paper + toolkit, sections=[claims_markdown(paper + toolkit)])
     assert "### Claims: paper settings" in text and "### Claims: toolkit settings" in text
     # the defaults that depart from the paper, from the specs and config.paper_settings()
     assert "## Where our defaults differ from the paper" in text

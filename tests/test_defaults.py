@@ -76,7 +76,8 @@ def test_cli_options_that_mirror_config_fields_have_their_defaults():
 
 
 def _library_functions():
-    from mjx_robust import experiments, runner, sanity
+    from mjx_robust import experiments, runner
+    from mjx_robust.paper import sanity
 
     return {
         "run": (runner.run_scenario, {}),
@@ -110,21 +111,62 @@ def test_cli_defaults_are_the_library_functions_defaults(name):
 
 
 def test_the_matrix_defaults_are_one_set():
-    from mjx_robust import experiments, runner, sanity, stress
+    from mjx_robust import experiments, runner, stress
     from mjx_robust.estimate import estimate
+    from mjx_robust.paper import sanity
 
     for function in (experiments.run_matrix, experiments.reproduce, experiments.expected_runs):
         params = inspect.signature(function).parameters
         assert params["methods"].default == MATRIX_METHODS and params["seeds"].default == MATRIX_SEEDS
-    assert inspect.signature(experiments.run_matrix).parameters["stress_samples"].default == STRESS_SAMPLES
+    # None: each run's own stress_samples, in the matrix, reproduce and the stress test alike
+    for function in (experiments.run_matrix, experiments.reproduce, runner.stress_test_run):
+        params = inspect.signature(function).parameters
+        assert params["stress_samples" if "stress_samples" in params else "samples"].default is None, function
+    for name, dest in (("matrix", "stress_samples"), ("reproduce", "stress_samples"), ("stress-test", "samples")):
+        assert _options(_subcommands()[name])[dest].default is None, name
     assert config.config_defaults()["stress_samples"] == STRESS_SAMPLES
     assert inspect.signature(stress.stress_test).parameters["n"].default == STRESS_SAMPLES
     assert inspect.signature(sanity.sanity).parameters["n"].default == STRESS_SAMPLES
     assert set(MATRIX_METHODS) == set(METHODS)
     # the estimate budget: the CLI's, the runner's and the estimator's
     assert _options(_subcommands()["estimate"])["budget"].default == config.ESTIMATE_BUDGET
-    assert runner.DEFAULT_ESTIMATE_BUDGET == config.ESTIMATE_BUDGET
+    assert inspect.signature(runner.estimate_run).parameters["budget"].default == config.ESTIMATE_BUDGET
     assert inspect.signature(estimate).parameters["budget"].default == config.ESTIMATE_BUDGET
+
+
+def test_a_missing_stress_size_is_the_runs_own(tmp_path):
+    # push-franka sets 10,000 stress samples (each one a contact episode); the matrix takes that, not
+    # the 100,000 of a scenario that says nothing, from the config its run folder stores
+    from mjx_robust import experiments, scenarios
+    from mjx_robust.errors import ConfigError
+    from mjx_robust.runfolder import RunFolder, write_json
+
+    push = {**config.config_defaults(), **scenarios.spec("push-franka").run}
+    assert push["stress_samples"] == 10_000 != STRESS_SAMPLES
+    folder = RunFolder(tmp_path / "mala-s0")
+    folder.path.mkdir()
+    write_json(folder.request, {"scenario": "push-franka", "seed": 0, "config": push})
+    assert experiments._stress_samples(folder, None) == 10_000
+    assert experiments._stress_samples(folder, 500) == 500
+    write_json(folder.stress, {"samples": 10_000})
+    assert experiments._stress_done(folder, experiments._stress_samples(folder, None))
+    # the same resolution for a built config, and a clear error for a config without the key
+    assert config.run_default(None, RunConfig(stress_samples=7), "stress_samples") == 7
+    assert config.run_default(3, RunConfig(stress_samples=7), "stress_samples") == 3
+    with pytest.raises(ConfigError, match="stress_samples"):
+        config.run_default(None, {}, "stress_samples")
+
+
+def test_the_smoke_sizes_share_one_set_of_run_settings():
+    from mjx_robust import scenarios
+
+    shared = [s.name for s in scenarios.specs() if all(k in s.smoke for k in config.SMOKE_RUN)]
+    # every family whose smoke size is the shared one starts from config.SMOKE_RUN (toy-gaussian and
+    # the MJX builder's suite are smaller or larger in nearly every key and keep their own)
+    assert {"f16-gcas", "formation-5", "grid-14", "search-6v10", "push-franka"} <= set(shared)
+    for family in ("f16", "formation", "grid", "search", "push"):
+        text = (ROOT / "mjx_robust" / "systems" / family / "scenarios.py").read_text()
+        assert "SMOKE_RUN" in text and '"repair_prior_samples": 2' not in text, family
 
 
 def test_mjx_robust_defaults_prints_them(capsys):

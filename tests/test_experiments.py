@@ -95,3 +95,35 @@ def test_matrix_and_report_refuse_bad_input(tmp_path, capsys):
 @pytest.mark.parametrize("bad", ["--jobs=0", "--stress-samples=-1"])
 def test_matrix_rejects_bad_numbers(tmp_path, bad):
     assert main(["matrix", "toy-gaussian", "--runs", str(tmp_path), bad]) == 2
+
+
+def test_matrix_and_reproduce_stress_test_each_run_at_its_own_size(tmp_path, capsys):
+    # no --stress-samples: the run's stress_samples (here set to 48), not the 100,000 of a scenario that says nothing
+    runs = tmp_path / "runs"
+    argv = ["matrix", "toy-gaussian", "--methods", "mala", "--seeds", "0", "--runs", str(runs), *SMALL, "--set", "stress_samples=48"]
+    assert main(argv) == 0
+    stress = matrix_folder(runs, "toy-gaussian", "mala", 0) / "stress_test.json"
+    assert json.loads(stress.read_text())["samples"] == 48
+    stamp = stress.stat().st_mtime_ns
+    # reproduce resolves it the same way: the stress test of that size is already there, nothing is redone
+    assert (
+        main(
+            [
+                "reproduce",
+                "toy-gaussian",
+                "--methods",
+                "mala",
+                "--seeds",
+                "0",
+                "--runs",
+                str(runs),
+                "--out",
+                str(tmp_path / "re"),
+                *SMALL,
+                "--set",
+                "stress_samples=48",
+            ]
+        )
+        == 0
+    )
+    assert stress.stat().st_mtime_ns == stamp

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy.stats import ncx2
 
-from mjx_robust import cli, sanity
+from mjx_robust import cli
 from mjx_robust.errors import ConfigError
+from mjx_robust.paper import sanity
 
 
 def test_failure_rate_matches_the_closed_form_and_the_gradient_check_passes():

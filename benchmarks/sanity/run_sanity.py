@@ -2,7 +2,7 @@
 
     PYTHONPATH=$PWD python benchmarks/sanity/run_sanity.py --samples 10000 --out benchmarks/sanity/sanity_cpu_n1e4.json
 
-Each scenario's row is ``mjx_robust.sanity.sanity`` at its defaults (the run's initial design for
+Each scenario's row is ``mjx_robust.paper.sanity.sanity`` at its defaults (the run's initial design for
 seed 0); the grid cases get a second row for the case's own dispatch (``nominal_design``), and the
 search cases in the paper's 3.2 x 2.0 m arena one each (the option the defaults replaced). The JSON
 is rewritten after every row.
@@ -16,7 +16,7 @@ import platform
 
 import jax
 
-from mjx_robust import sanity
+from mjx_robust.paper import sanity
 from mjx_robust.runfolder import write_json
 
 ROWS = [

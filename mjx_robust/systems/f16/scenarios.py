@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mjx_robust.config import SMOKE_RUN
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.f16.setup import Y_LOC, Y_SCALE, F16Params, initial_conditions, make_problem
 
@@ -58,18 +59,6 @@ SCENARIOS = [
             "validation_samples": 256,
         },
         record="mjx_robust.systems.f16.record:record",
-        smoke={
-            "horizon_s": 1.0,
-            "rounds": 3,
-            "substeps": 2,
-            "n_designs": 2,
-            "n_failures": 2,
-            "test_samples": 8,
-            "validation_samples": 8,
-            "repair_prior_samples": 2,
-            "stress_samples": 64,
-            "stress_batch": 64,
-            "before_rounds": 1,
-        },
+        smoke={**SMOKE_RUN, "horizon_s": 1.0, "before_rounds": 1},
     )
 ]

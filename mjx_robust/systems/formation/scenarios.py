@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from mjx_robust.config import SMOKE_RUN
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.formation.model import FormationEnv
 from mjx_robust.systems.formation.setup import make_problem
@@ -62,20 +63,12 @@ RUN = {
 }
 
 SMOKE = {
+    **SMOKE_RUN,
     "n": 3,  # drones
     "n_free": 2,
     "duration": 1.0,  # 20 steps
     "wind_hidden": 4,
-    "rounds": 3,
-    "substeps": 2,
     "quench_rounds": 0,
-    "n_designs": 2,
-    "n_failures": 2,
-    "test_samples": 8,
-    "validation_samples": 8,
-    "repair_prior_samples": 2,
-    "stress_samples": 64,
-    "stress_batch": 64,
 }
 
 

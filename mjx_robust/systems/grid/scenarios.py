@@ -35,6 +35,7 @@ float32 is accurate to about 1e-5 p.u., ample for the cost (see
 
 from __future__ import annotations
 
+from mjx_robust.config import SMOKE_RUN
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.grid.setup import GridParams, case_data, dims, dispatch_problem, make_problem
 
@@ -69,19 +70,7 @@ def _run(step_size_failure: float, **extra) -> dict:
 
 FAILURE = "limit violations of >= 0.01 p.u. in total, or a power flow that does not converge"
 
-SMOKE = {
-    "rounds": 3,
-    "substeps": 2,
-    "n_designs": 2,
-    "n_failures": 3,
-    "quench_rounds": 1,
-    "test_samples": 8,
-    "validation_samples": 8,
-    "repair_prior_samples": 2,
-    "stress_samples": 64,
-    "stress_batch": 64,
-    "before_rounds": 2,
-}
+SMOKE = {**SMOKE_RUN, "n_failures": 3, "quench_rounds": 1, "before_rounds": 2}
 
 SCENARIOS = [
     ScenarioSpec(

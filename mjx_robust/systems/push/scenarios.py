@@ -14,6 +14,7 @@ episode per ``(x, y)``. Importing this module does not import MuJoCo.
 
 from __future__ import annotations
 
+from mjx_robust.config import SMOKE_RUN
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.push.policy import n_parameters
 from mjx_robust.systems.push.setup import FAILURE_LEVEL, PushParams, PushSetup, make_problem, make_push, push_params
@@ -72,17 +73,14 @@ SCENARIOS = [
             # compiled once per process and shared with the contract test's cost-and-gradient
             # check (same episode, same chunk), so the smoke round compiles no MJX code of its
             # own (it was 748 s of XLA:CPU compilation with the episode inlined at 8 call sites)
+            **SMOKE_RUN,
             "t_descend": 0.02,
             "t_push": 0.03,
             "t_coast": 0.0,
             "record_episodes": 1,
             "rounds": 2,
-            "substeps": 2,
-            "n_designs": 2,
-            "n_failures": 2,
             "test_samples": 4,
             "validation_samples": 4,
-            "repair_prior_samples": 2,
             "before_rounds": 0,  # one engine compile less (minutes on 2 CPU cores); the CPU runs use it too
             "stress_samples": 8,
             "stress_batch": 8,

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from mjx_robust.config import SMOKE_RUN
 from mjx_robust.scenarios import ScenarioSpec
 from mjx_robust.systems.search.model import SearchEnv
 from mjx_robust.systems.search.setup import dims, make_problem
@@ -70,19 +71,7 @@ DEPARTURES = {
     "search-12v20": {"width": (3.2, _ARENA), "height": (2.0, _ARENA)},
 }
 
-SMOKE = {
-    "duration": 2.0,  # 20 steps
-    "rounds": 3,
-    "substeps": 2,
-    "quench_rounds": 0,
-    "n_designs": 3,
-    "n_failures": 3,
-    "test_samples": 8,
-    "validation_samples": 8,
-    "repair_prior_samples": 2,
-    "stress_samples": 64,
-    "stress_batch": 64,
-}
+SMOKE = {**SMOKE_RUN, "duration": 2.0, "quench_rounds": 0, "n_designs": 3, "n_failures": 3}  # duration: 20 steps
 
 
 def _signature(scenario):

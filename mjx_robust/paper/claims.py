@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_robust.config import paper_settings
+from mjx_robust import config
 
 __all__ = [
     "ALPHA",
@@ -713,26 +713,9 @@ def check_claims(records: Sequence) -> list[Verdict]:
 
 
 # -- settings variants ----------------------------------------------------------------------------
-def _norm(key: str, value: Any) -> Any:
-    if key == "adapt_step_size" and isinstance(value, bool):
-        return "both" if value else "none"
-    return value
-
-
 def settings_variant(record) -> str:
-    """Which repair settings a run used, as a label: ``paper settings`` when its config has every value
-    of :func:`mjx_robust.config.paper_settings`, else the values where it departs from them."""
-    cfg = _config(record)
-    paper = paper_settings()
-    if not cfg:
-        return "settings not recorded"
-    # a key absent from a recorded config is an option the run's version did not have: before them
-    # the engine ran the paper's Algorithm 1 (paper_settings() reproduces those runs bit for bit)
-    cfg = {**{k: v for k, v in paper.items() if k not in cfg}, **cfg}
-    differ = {k: cfg[k] for k in paper if _norm(k, cfg[k]) != _norm(k, paper[k])}
-    if not differ:
-        return "paper settings"
-    return "toolkit settings (" + ", ".join(f"{k}={v}" for k, v in differ.items()) + ")"
+    """Which repair settings a run used, as a label (:func:`mjx_robust.config.settings_variant` of its config)."""
+    return config.settings_variant(_config(record))
 
 
 def claims_by_variant(records: Sequence) -> dict[str, list[Verdict]]:
