@@ -43,7 +43,10 @@ FORBIDDEN = [
     (r"\bsteering\b(?!\s+(?:angle|wheel|rate|command|input|gain|torque))", "steering of the development"),
     # the machine-lending service: its name, its kinds, its carry syntax, its quota
     (r"\bdevice[ -]tool\b|\blent\b|\blending\b|\bKINDS\.md\b|\bcarry\s*=\s*\[|\bnvidia-h[12]00(?:-x\d)?\b", "the machine-lending service"),
-    (r"\bbudget_left\b|\bdevice time\b|\bGPU budget\b", "the lending service's quota"),
+    (
+        r"\bbudget_left(?:_s)?\b|\bheld_s\b|\bfiles_(?:at|fetch)\b|\bneeds_h200\b|\bdevice time\b|\bGPU budget\b",
+        "the lending service's quota and replies",
+    ),
     (r"\b(?:this|that|a|per|each|last|next) week\b|\bweek \d+\b|\bday \d+ of\b|\bsprint\b|\bmilestone\b", "the development calendar"),
 ]
 _FORBIDDEN = [(re.compile(p, re.IGNORECASE), why) for p, why in FORBIDDEN]
