@@ -96,6 +96,22 @@ def test_runfolder_imports_only_leaf_helpers():
     assert not mine & {"mjx_robust.engine", "mjx_robust.scenarios", "mjx_robust.runner", "mjx_robust.recording", "mjx_robust.sharding"}
 
 
+def test_the_core_imports_nothing_of_the_paper_package():
+    """The paper's experiments (mjx_robust.paper) read what the core writes; no module outside it imports
+    it, at module level or inside a function, except the command line that offers its commands."""
+    users = {
+        imp.importer
+        for imp in GRAPH.imports
+        if imp.internal and (imp.target == "mjx_robust.paper" or imp.target.startswith("mjx_robust.paper."))
+    }
+    outside = {m for m in users if m != "mjx_robust.cli" and not m.startswith("mjx_robust.paper")}
+    assert not outside, outside
+    assert "mjx_robust.cli" in users  # the scan sees the package's imports of it
+    assert {"mjx_robust.paper.claims", "mjx_robust.paper.sanity", "mjx_robust.paper.efficacy", "mjx_robust.paper.coverage"} <= set(
+        GRAPH.modules
+    )
+
+
 @pytest.mark.parametrize("argv", [["list"], ["list", "--json"], ["--help"], ["run", "--help"]])
 def test_list_and_help_import_neither_jax_nor_mujoco(argv):
     """``python -m mjx_robust.cli list`` (and ``--help``) in a fresh process: JAX, MuJoCo and the families stay unloaded."""
