@@ -47,16 +47,16 @@ def time_size(scenario_name, n, mode, substeps, repeats, overrides):
     eng = Engine(sc.problem, sc.config)
     key = jax.random.key(0)
     state = eng.init(key)
-    test = eng.test_set(key)
+    test, val = eng.test_set(key), eng.validation_set(key)
     block(state)
     t0 = time.perf_counter()
-    state, _ = eng._round_fn(state, *eng.round_inputs(key, 0), test)
+    state, _, _ = eng._round_fn(state, *eng.round_inputs(key, 0), test, val)
     block(state)
     first = time.perf_counter() - t0
     times = []
     for k in range(1, repeats + 1):
         t0 = time.perf_counter()
-        state, diag = eng._round_fn(state, *eng.round_inputs(key, k), test)
+        state, diag, _ = eng._round_fn(state, *eng.round_inputs(key, k), test, val)
         block((state, diag))
         times.append(time.perf_counter() - t0)
     steady = statistics.median(times)

@@ -34,7 +34,11 @@
 #                     an initial design on the same N fresh samples in one process, cold and warm;
 #   lane R: round     scripts/bench_round.py --scenario search-6v10 --mode failures, n_y = 10..10000;
 #   lane B: bench     scripts/bench_push.py: forward B=1..4096, gradients (design, all) B=256..4096,
-#                     and --cpu-episodes (CPU MuJoCo rows).
+#                     and --cpu-episodes (CPU MuJoCo rows);
+#   f16sweep          (opt-in) scripts/bench_round.py on f16-gcas at the paper's size: as configured,
+#                     remat off, scan unroll 10, XLA command buffers for loops (bench/f16_round_*.json);
+#   pushprof          (opt-in) scripts/push_compile_profile.py: compile seconds of one copy of
+#                     push-franka's episode, forward and with 2 and 7 forward-mode directions.
 # The runs share one persistent compilation cache, $WORK/xla_cache (XLA_CACHE to choose another).
 # Each part has its own timeout (T_* below), never past DEADLINE_S; a part stopped by it is
 # reported as such with what it had done (rounds finished, sizes measured).
@@ -116,7 +120,7 @@ if [ "$SMOKE" = 1 ]; then
   STRESS_N=2000; PUSH_STRESS_N=16
   ROUND=(--scenario search-3v5 --mode failures --sizes 10,20 --substeps 2 --repeats 1 --set duration=2.0)
   BENCH=(--sizes 1 --grad-sizes 1 --modes forward,grad_design --repeats 1 --cpu-episodes 1 --budget-s 200 --set t_descend=0.02 --set t_push=0.03 --set t_coast=0.0)
-  T_PUSH=900; T_PUSH2=600; T_F16=600; T_F162=600; T_ROUND=300; T_BENCH=600; T_STRESS=300; T_BATCH=400
+  T_PUSH=900; T_PUSH2=600; T_F16=600; T_F162=600; T_ROUND=300; T_BENCH=600; T_STRESS=300; T_BATCH=400; T_SWEEP=300; T_PROF=600
   BATCH_SCENARIO=${BATCH_SCENARIO:-toy-gaussian}; BATCH_SEEDS=${BATCH_SEEDS:-0,1}
   BATCH_SET=()
   want batch && read -r -a BATCH_SET <<< "$(smoke_sets "$BATCH_SCENARIO") --set before_rounds=0"
@@ -127,7 +131,7 @@ else
   ROUND=(--scenario search-6v10 --mode failures --sizes 10,100,1000,10000 --substeps 10 --repeats 3)
   # sizes in the order measured: the extremes first, so a budget that runs out drops B=1024
   BENCH=(--sizes 1,256,4096,1024 --grad-sizes 256,4096,1024 --modes forward,grad_design,grad_all --repeats 3 --cpu-episodes 5 --budget-s 240)
-  T_PUSH=${T_PUSH:-300}; T_PUSH2=${T_PUSH2:-150}; T_F16=${T_F16:-150}; T_F162=${T_F162:-90}; T_ROUND=120; T_BENCH=300; T_STRESS=${T_STRESS:-150}; T_BATCH=200
+  T_PUSH=${T_PUSH:-300}; T_PUSH2=${T_PUSH2:-150}; T_F16=${T_F16:-150}; T_F162=${T_F162:-90}; T_ROUND=120; T_BENCH=300; T_STRESS=${T_STRESS:-150}; T_BATCH=200; T_SWEEP=${T_SWEEP:-150}; T_PROF=${T_PROF:-400}
   BATCH_SCENARIO=${BATCH_SCENARIO:-search-6v10}; BATCH_SEEDS=${BATCH_SEEDS:-0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15}
   # before_rounds=0: the batch shares the main rounds' compiled round; each seed's before-repair
   # phase is still its own run_scenario engine (one compile per seed), which would dominate here
@@ -162,6 +166,21 @@ lane_round() {
   timed round_search "$T_ROUND" "$PY" scripts/bench_round.py "${ROUND[@]}" --json "$WORK/bench/bench_round.json"
 }
 
+lane_f16sweep() {  # f16-gcas's round (paper size) under settings that could cut its per-step latency
+  want f16sweep || return 0
+  local b=(--scenario f16-gcas --mode both --sizes 10 --substeps 5 --repeats 2)
+  timed f16sweep_base "$T_SWEEP" "$PY" scripts/bench_round.py "${b[@]}" --json "$WORK/bench/f16_round_base.json"
+  timed f16sweep_noremat "$T_SWEEP" "$PY" scripts/bench_round.py "${b[@]}" --set remat=false --json "$WORK/bench/f16_round_noremat.json"
+  timed f16sweep_unroll10 "$T_SWEEP" "$PY" scripts/bench_round.py "${b[@]}" --set unroll=10 --json "$WORK/bench/f16_round_unroll10.json"
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+    timed f16sweep_cmdbuf "$T_SWEEP" "$PY" scripts/bench_round.py "${b[@]}" --json "$WORK/bench/f16_round_cmdbuf.json"
+}
+
+lane_pushprof() {  # compile seconds of one copy of push-franka's episode: forward, 2 and 7 forward-mode directions
+  want pushprof || return 0
+  timed pushprof "$T_PROF" "$PY" scripts/push_compile_profile.py --cases primal,grad2,grad7 --no-run --out "$WORK/bench/push_compile_gpu.json"
+}
+
 lane_stress() {  # one process: every scenario's stress test, cold then warm
   want stress || return 0
   local scen
@@ -176,7 +195,7 @@ lane_batch() {  # one seed alone, then BATCH_SEEDS as one batch (the same settin
   timed batch_many "$T_BATCH" "${CLI[@]}" matrix "$BATCH_SCENARIO" --seeds "$BATCH_SEEDS" --batch --runs "$WORK/matrix_batch" "${m[@]}"
 }
 
-LANE_FNS=(lane_push lane_f16 lane_stress lane_round lane_bench lane_batch)
+LANE_FNS=(lane_push lane_f16 lane_stress lane_round lane_bench lane_batch lane_f16sweep lane_pushprof)
 if [ "$LANES" = 1 ]; then
   PIDS=()
   for f in "${LANE_FNS[@]}"; do

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     cfg, problem = sc.config, sc.problem
     eng = Engine(problem, cfg)
     key = jax.random.key(0)
-    state, test = eng.init(key), eng.test_set(key)
+    state, test = eng.init(key), (eng.test_set(key), eng.validation_set(key))
     inputs = eng.round_inputs(key, 1)
     out = {"scenario": args.scenario, "sets": sets, "load": os.getloadavg(), "device": str(jax.devices()[0]), "options": []}
     print(f"{args.scenario}: n_x={cfg.n_designs} n_y={cfg.n_failures} M={cfg.substeps} test={cfg.test_samples}; load {os.getloadavg()}")
@@ -75,9 +75,9 @@ def main(argv=None) -> int:
     for opts in [json.loads(o) for o in (args.options or ["{}"])]:
         fn = jax.jit(eng._round, compiler_options=opts or None)
         t0 = time.perf_counter()
-        compiled = fn.lower(state, *inputs, test).compile()
+        compiled = fn.lower(state, *inputs, *test).compile()
         compile_s = time.perf_counter() - t0
-        run_s = timed(compiled, state, *inputs, test, repeats=args.repeats)
+        run_s = timed(compiled, state, *inputs, *test, repeats=args.repeats)
         out["options"].append({"options": opts, "compile_s": compile_s, "round_s": run_s})
         print(f"  round, options {opts}: compile {compile_s:.2f} s, run {run_s:.4f} s", flush=True)
 
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
         "pair_values_s": timed(pair, xs, ys, repeats=args.repeats),
         "repair_grad_s": timed(repair, xs, ys, repeats=args.repeats),
         "predict_grad_s": timed(predict, ys, xs, repeats=args.repeats),
-        "test_eval_s": timed(test_fn, best, test, repeats=args.repeats),
+        "test_eval_s": timed(test_fn, best, test[0], repeats=args.repeats),
     }
     estimate = (cfg.substeps + 1) * (pieces["repair_grad_s"] + pieces["predict_grad_s"]) + pieces["test_eval_s"]
     pieces["estimate_round_s"] = estimate
@@ -100,11 +100,11 @@ def main(argv=None) -> int:
     for k, v in pieces.items():
         print(f"  {k}: {v:.4f}")
     if args.trace:
-        compiled = jax.jit(eng._round).lower(state, *inputs, test).compile()
-        jax.block_until_ready(compiled(state, *inputs, test))
+        compiled = jax.jit(eng._round).lower(state, *inputs, *test).compile()
+        jax.block_until_ready(compiled(state, *inputs, *test))
         with jax.profiler.trace(args.trace):
             for _ in range(2):
-                jax.block_until_ready(compiled(state, *inputs, test))
+                jax.block_until_ready(compiled(state, *inputs, *test))
         print(f"  trace in {args.trace}")
     if args.json:
         with open(args.json, "w") as f:

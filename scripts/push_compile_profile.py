@@ -154,7 +154,7 @@ def main(argv=None) -> int:
                     key = jax.random.key(0)
                     state = eng.init(key)
                     test_ys = eng.test_set(key)
-                    rargs = (state, *eng.round_inputs(key, 0), test_ys)
+                    rargs = (state, *eng.round_inputs(key, 0), test_ys, eng.validation_set(key))
                     info = {**extra, "K_M_n": args.round_size, "method": args.round_method, "host_call": ep.uses_host_call()}
                     rows.append(profile("round", eng._round, rargs, info, run=args.run))
                 else:

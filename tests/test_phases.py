@@ -171,3 +171,16 @@ def test_no_cache_leaves_the_folder_alone(tmp_path, monkeypatch):
         compile_cache._reset()
     assert not (tmp_path / "never").exists()
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["compilation_cache"]["enabled"] is False
+
+
+def test_bench_round_script_runs(tmp_path):
+    """scripts/bench_round.py times the engine's own round (its call signature kept in step)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_round", Path(__file__).resolve().parents[1] / "scripts" / "bench_round.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "round.json"
+    assert module.main(["--scenario", "toy-gaussian", "--sizes", "4", "--substeps", "2", "--repeats", "1", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["n_failures"] for r in rows] == [4] and rows[0]["round_s"] > 0

@@ -89,6 +89,7 @@ class SimConfig(NamedTuple):
     softmin_temperature_ft: float = 1.0
     integrator: str = "euler"  # euler (forward Euler, as the paper's reference code) | rk4 (classical Runge-Kutta)
     remat: bool = True  # recompute each step in the backward pass (memory O(T * 16) instead of O(T * model))
+    unroll: int = 1  # steps per iteration of the compiled loop (jax.lax.scan's unroll): fewer, larger loop bodies
 
     @property
     def steps(self) -> int:
@@ -103,6 +104,8 @@ class SimConfig(NamedTuple):
             raise ConfigError(f"f16: integrator must be one of {', '.join(INTEGRATORS)}; got {self.integrator!r}")
         if not self.softmin_temperature_ft > 0:
             raise ConfigError(f"f16: softmin_temperature_ft must be > 0; got {self.softmin_temperature_ft}")
+        if not (isinstance(self.unroll, int) and 1 <= self.unroll <= self.steps):
+            raise ConfigError(f"f16: unroll must be an integer in [1, steps={self.steps}]; got {self.unroll!r}")
 
 
 class Flight(NamedTuple):
@@ -196,7 +199,7 @@ def simulate(
 
     false = jnp.zeros((), bool)
     carry0 = (x0, false, false, jnp.asarray(GCAS_STANDBY, jnp.int32), jnp.zeros((), dtype), jnp.zeros((), dtype))
-    _, (states, done, crashed, mode, u_ref, g) = jax.lax.scan(step, carry0, None, length=sim.steps)
+    _, (states, done, crashed, mode, u_ref, g) = jax.lax.scan(step, carry0, None, length=sim.steps, unroll=sim.unroll)
     return Flight(states, done, crashed, mode, u_ref, g)
 
 
