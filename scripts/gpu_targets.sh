@@ -37,6 +37,9 @@
 #                     and --cpu-episodes (CPU MuJoCo rows);
 #   f16sweep          (opt-in) scripts/bench_round.py on f16-gcas at the paper's size: as configured,
 #                     remat off, scan unroll 10, XLA command buffers for loops (bench/f16_round_*.json);
+#   pushhost          (opt-in) a probe that a jitted computation called back from another returns, then
+#                     push-franka MALA seed 2 with physics_call=host (one compile of the episode's
+#                     lanes, PUSH_CHUNK per call, default 1024) instead of the episode traced in;
 #   pushprof          (opt-in) scripts/push_compile_profile.py: compile seconds of one copy of
 #                     push-franka's episode, forward and with 2 and 7 forward-mode directions.
 # The runs share one persistent compilation cache, $WORK/xla_cache (XLA_CACHE to choose another).
@@ -176,6 +179,21 @@ lane_f16sweep() {  # f16-gcas's round (paper size) under settings that could cut
     timed f16sweep_cmdbuf "$T_SWEEP" "$PY" scripts/bench_round.py "${b[@]}" --json "$WORK/bench/f16_round_cmdbuf.json"
 }
 
+lane_pushhost() {  # push-franka with the episode as one separately compiled function called back from the round
+  want pushhost || return 0
+  # first: does a jitted GPU computation called from a pure_callback inside another one return? (some JAX
+  # versions hang there); 60 s at most, and the run only if it does
+  timed callback_probe 60 "$PY" -c "
+import jax, jax.numpy as jnp, numpy as np
+inner = jax.jit(lambda a: jnp.sin(a) * 2.0)
+cb = lambda a: np.asarray(inner(a))
+outer = jax.jit(lambda x: jax.pure_callback(cb, jax.ShapeDtypeStruct(x.shape, x.dtype), x * 3.0) + 1.0)
+print('callback probe ok', float(outer(jnp.ones(4)).sum()))
+" || return 0
+  timed push_host "$T_PUSH" "${CLI[@]}" run push-franka --method mala --seed 2 --out "$WORK/runs/push-franka-host-s2" --no-record --quiet \
+    --set physics_call=host --set "physics_chunk=${PUSH_CHUNK:-1024}" "${PUSH_SET[@]}"
+}
+
 lane_pushprof() {  # compile seconds of one copy of push-franka's episode: forward, 2 and 7 forward-mode directions
   want pushprof || return 0
   timed pushprof "$T_PROF" "$PY" scripts/push_compile_profile.py --cases primal,grad2,grad7 --no-run --out "$WORK/bench/push_compile_gpu.json"
@@ -195,7 +213,7 @@ lane_batch() {  # one seed alone, then BATCH_SEEDS as one batch (the same settin
   timed batch_many "$T_BATCH" "${CLI[@]}" matrix "$BATCH_SCENARIO" --seeds "$BATCH_SEEDS" --batch --runs "$WORK/matrix_batch" "${m[@]}"
 }
 
-LANE_FNS=(lane_push lane_f16 lane_stress lane_round lane_bench lane_batch lane_f16sweep lane_pushprof)
+LANE_FNS=(lane_push lane_f16 lane_stress lane_round lane_bench lane_batch lane_f16sweep lane_pushprof lane_pushhost)
 if [ "$LANES" = 1 ]; then
   PIDS=()
   for f in "${LANE_FNS[@]}"; do
