@@ -232,27 +232,42 @@ class Engine:
         self.lambdas = tempering_schedule(self.config.rounds, self.config.tempering)
         self._design_kernels = tuple(sorted(set(self.design_plan) - {"none"}))
         self._failure_kernels = tuple(sorted(set(self.failure_plan) - {"none"}))
-        self._round_fn = jax.jit(self._round)
-        self._initial_fn = jax.jit(self._initial_extras)
         self.robust = self.config.repair_objective == "robust"
         self.validate = self.config.select == "validation"
+        self._round_fn = jax.jit(self._round)
+        self._initial_fn = jax.jit(self._initial_extras)
+        self._draws = jax.jit(self._draw_sets)
 
     # -- set-up ------------------------------------------------------------------
     def _keys(self, key: jax.Array) -> dict[str, jax.Array]:
         k_x, k_y, k_test, k_rounds = jax.random.split(key, 4)
         return {"designs": k_x, "failures": k_y, "test": k_test, "rounds": k_rounds}
 
+    def _draw_sets(self, key: jax.Array) -> dict[str, PyTree]:
+        """Every prior draw a run makes from its key, as one compiled program (``self._draws``):
+        the initial populations, the test set and the validation set. (Drawn op by op, a prior
+        of many leaves compiled dozens of small programs: 48 s of a formation-5 run on 2 CPU cores.)"""
+        keys = self._keys(key)
+        cfg = self.config
+        n_val = cfg.validation_samples if self.validate else 1
+        return {
+            "designs": sample_n(self.problem.design_prior, keys["designs"], cfg.n_designs),
+            "failures": sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures),
+            "test": sample_n(self.problem.failure_prior, keys["test"], cfg.test_samples),
+            "validation": sample_n(self.problem.failure_prior, jax.random.fold_in(key, VALIDATION_SALT), n_val),
+        }
+
     def init(self, key: jax.Array) -> EngineState:
         """Initial populations (prior samples unless given), step sizes, the standardising
         scales of the robust objective and the initial kept design (round 0)."""
-        keys = self._keys(key)
         cfg = self.config
+        draws = self._draws(key)
         designs = self._given_designs
         if designs is None:
-            designs = sample_n(self.problem.design_prior, keys["designs"], cfg.n_designs)
+            designs = draws["designs"]
         failures = self._given_failures
         if failures is None:
-            failures = sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures)
+            failures = draws["failures"]
         _leading(designs), _leading(failures)
         state = self.place(
             EngineState(
@@ -347,14 +362,11 @@ class Engine:
         return jax.tree.map(lambda leaf: jax.lax.with_sharding_constraint(leaf, spec), tree)
 
     def test_set(self, key: jax.Array) -> PyTree:
-        ys = sample_n(self.problem.failure_prior, self._keys(key)["test"], self.config.test_samples)
-        return sharding.put_replicated(ys, self.mesh)
+        return sharding.put_replicated(self._draws(key)["test"], self.mesh)
 
     def validation_set(self, key: jax.Array) -> PyTree:
         """The held-out prior samples on which select=validation picks the returned design (fixed per run)."""
-        n = self.config.validation_samples if self.validate else 1
-        ys = sample_n(self.problem.failure_prior, jax.random.fold_in(key, VALIDATION_SALT), n)
-        return sharding.put_replicated(ys, self.mesh)
+        return sharding.put_replicated(self._draws(key)["validation"], self.mesh)
 
     # -- log-densities -----------------------------------------------------------
     def _cost(self, x, y):
@@ -802,8 +814,7 @@ class Engine:
         design_plan, failure_plan = _kernel_plan(own, "predict")
         lambdas = tempering_schedule(rounds, own.tempering)
         n_x = self.config.n_designs if self._given_designs is None else _leading(self._given_designs)
-        keys = self._keys(key)
-        failures = sample_n(self.problem.failure_prior, keys["failures"], cfg.n_failures)
+        failures = self._draws(key)["failures"]
         designs = jax.tree.map(
             lambda leaf: np.broadcast_to(np.asarray(leaf)[None], (n_x, *np.shape(leaf))), design
         )  # on the host: no compile
