@@ -182,11 +182,45 @@ def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenar
         was, now = stored[part], _plain(now)
         if not isinstance(was, Mapping):
             raise RunDirError(f"cannot resume {folder}: {where.name}: {part} is not a JSON object")
+        was, now = _flat(was), _flat(now)
         for name in sorted(set(was) | set(now)):
-            if was.get(name, "(absent)") != now.get(name, "(absent)"):
-                raise RunDirError(
-                    f"cannot resume {folder}: it was started with {name}={was.get(name, '(absent)')!r}, not {now.get(name, '(absent)')!r}"
-                )
+            before, after = was.get(name, _ABSENT), now.get(name, _ABSENT)
+            if before is _ABSENT and ABSENT_MEANS.get(part, {}).get(name, _ABSENT) == after:
+                continue  # a setting this version added, at the value that behaves as the version that wrote the folder
+            if part == "config" and before is not _ABSENT and after is not _ABSENT and _config_value(scenario, name, before) == after:
+                continue  # the same setting spelled as an older version wrote it (adapt_step_size=false is 'none')
+            if before != after:
+                shown = lambda v: "(absent)" if v is _ABSENT else repr(v)  # noqa: E731
+                raise RunDirError(f"cannot resume {folder}: it was started with {name}={shown(before)}, not {shown(after)}")
+
+
+_ABSENT = object()
+
+#: Settings added after run folders were written: the value that behaves as the version before them,
+#: so a folder that lacks the key resumes (or reports) under it. Dotted names for nested parameters.
+ABSENT_MEANS: dict[str, dict[str, Any]] = {
+    "config": {},
+    "params": {"sim.unroll": 1},  # f16-gcas: jax.lax.scan's unroll (the same arithmetic)
+}
+
+
+def _flat(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested JSON object as ``{dotted name: leaf}``."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, Mapping):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _config_value(scenario: Scenario, name: str, value: Any) -> Any:
+    """``value`` of run-config key ``name`` as this version stores it (None where it does not read)."""
+    try:
+        return _plain(scenario.config.replace(**{name: value}).to_dict()[name])
+    except (ConfigError, TypeError, ValueError, KeyError):
+        return None
 
 
 def _holds_rounds(folder: RunFolder) -> bool:
