@@ -559,23 +559,28 @@ def memory_cap(scenario: str, n_seeds: int, log: Sequence[Mapping[str, Any]], on
     return gib * max(n_seeds, 1) / 4, f"GUESS, not measured: {why}", False
 
 
-def round_seconds(scenario: str, method: str, versions: Sequence[Version]) -> tuple[float | None, float | None, str]:
+def round_seconds(scenario: str, method: str, variant: str, versions: Sequence[Version]) -> tuple[float | None, float | None, str]:
     """``(first round, later rounds, source)`` in seconds on a GPU: the archives' finished GPU runs of the
-    scenario (wall time / rounds, compile included, the same method first), else :data:`ROUND_FIGURES`."""
-    for same_method in (True, False):
+    scenario (wall time / rounds, compile included; the same variant and method first), else
+    :data:`ROUND_FIGURES`."""
+    gpu = [
+        v
+        for v in versions
+        if v.scenario == scenario
+        and v.state == "finished"
+        and v.rounds
+        and v.seconds
+        and isinstance((v.summary or {}).get("device"), dict)
+        and v.summary["device"].get("platform") == "gpu"
+    ]
+    for same_variant, same_method in ((True, True), (True, False), (False, True), (False, False)):
         per = [
-            v.seconds / v.rounds
-            for v in versions
-            if v.scenario == scenario
-            and v.state == "finished"
-            and (v.method == method or not same_method)
-            and v.rounds
-            and v.seconds
-            and ((v.summary or {}).get("device") or {}).get("platform") == "gpu"
+            v.seconds / v.rounds for v in gpu if (variant_of(v) == variant or not same_variant) and (v.method == method or not same_method)
         ]
         if per:
             med = statistics.median(per)
-            return med, med, f"median of {len(per)} finished GPU runs{'' if same_method else ' of other methods'} (wall time / rounds)"
+            which = ("" if same_method else " of other methods") + ("" if same_variant else " of another settings variant")
+            return med, med, f"median of {len(per)} finished GPU runs{which}, wall time / rounds"
     first, later, why = ROUND_FIGURES.get(scenario, (None, None, "no GPU run of it yet"))
     return first, later, why
 
@@ -649,7 +654,7 @@ def next_job(
             groups.setdefault((r["variant"], r["scenario"], r["method"]), []).append(r)
     candidates: list[tuple[tuple, Process]] = []
     for (variant, scenario, method), members in groups.items():
-        first, later, est_source = round_seconds(scenario, method, versions)
+        first, later, est_source = round_seconds(scenario, method, variant, versions)
         by_kind = {
             "resume": [r for r in members if r["state"] == "partial"],
             "stress": [r for r in members if r["state"] == "finished"],
@@ -687,15 +692,20 @@ def next_job(
             fixed = (fractions or {}).get(proc.scenario, (fractions or {}).get("*"))
             gib = fixed * card_gib if fixed else proc.gib
             if used_gib + gib > memory_share * card_gib:
+                asked = list(proc.seeds)
                 while len(proc.seeds) > 1 and used_gib + gib > memory_share * card_gib and not fixed:  # fewer seeds may fit
                     proc.seeds = proc.seeds[: len(proc.seeds) // 2]
                     proc.gib, proc.memory, proc.measured = memory_cap(proc.scenario, len(proc.seeds), memory_log)
                     gib = proc.gib
+                room = f"the {memory_share * card_gib - used_gib:.1f} GiB of GPU memory left"
                 if used_gib + gib > memory_share * card_gib:
                     left_out.append(
-                        {**_brief(proc), "why": f"GPU memory: {gib:.1f} GiB more than the {memory_share * card_gib - used_gib:.1f} left"}
+                        {**_brief(proc), "seeds": asked, "why": f"{gib:.1f} GiB for {len(proc.seeds)} seed(s) is more than {room}"}
                     )
                     continue
+                if len(proc.seeds) < len(asked):
+                    rest = [k for k in asked if k not in proc.seeds]
+                    left_out.append({**_brief(proc), "seeds": rest, "why": f"only {len(proc.seeds)} of its seeds fit {room}"})
             proc.gib = gib
             proc.fraction = math.ceil(gib / card_gib * 1000) / 1000
             used_gib += gib
@@ -810,21 +820,23 @@ def _tar_bytes(runs: Path, versions: Sequence[Version], prefix: str = "runs") ->
 
 
 def _split(pieces: list[tuple[str, list[Version], int]], cap: int, max_files: int) -> list[tuple[str, list[Version]]]:
-    """Scenario pieces (already under ``cap`` each) into at most ``max_files`` files: one a piece when
-    they are few enough, else first-fit decreasing."""
-    if len(pieces) <= max_files:
-        return [(label, vs) for label, vs, _ in pieces]
-    bins: list[list] = []
-    for label, vs, size in sorted(pieces, key=lambda p: -p[2]):
-        for b in bins:
-            if b[2] + size <= cap:
-                b[0].append(label)
-                b[1].extend(vs)
-                b[2] += size
-                break
-        else:
-            bins.append([[label], list(vs), size])
-    return [("+".join(sorted(labels)), vs) for labels, vs, _ in bins]
+    """Scenario pieces (each under ``cap``) into at most ``max_files`` files: one a piece when they are few
+    enough, else the two smallest that fit together are merged, again and again (large scenarios keep
+    their own file, so a job that changes one scenario changes few files)."""
+    files = [([label], list(vs), size) for label, vs, size in pieces]
+    while len(files) > max_files:
+        files.sort(key=lambda f: f[2])
+        pair = next(((a, b) for a in range(len(files)) for b in range(a + 1, len(files)) if files[a][2] + files[b][2] <= cap), None)
+        if pair is None:
+            break  # the caller says they do not fit
+        a, b = pair
+        merged = (files[a][0] + files[b][0], files[a][1] + files[b][1], files[a][2] + files[b][2])
+        files = [f for i, f in enumerate(files) if i not in pair] + [merged]
+    out = []
+    for labels, vs, _ in files:
+        labels = sorted(labels)
+        out.append(("+".join(labels) if len(labels) <= 3 else f"{labels[0]}+{len(labels) - 1}-more", vs))
+    return sorted(out, key=lambda f: f[0])
 
 
 def pack(
@@ -849,8 +861,7 @@ def pack(
         raise CampaignError(f"{runs / too_big[0]} alone packs to {sizes[too_big[0]] / (1 << 20):.2f} MiB, more than --max-mib {max_mib:g}")
     by_scenario: dict[str, list[Version]] = {}
     for v in versions:
-        label = v.scenario + ("-paper" if variant_of(v) == "paper" else "") if v.scenario else "other"
-        by_scenario.setdefault(label, []).append(v)
+        by_scenario.setdefault(v.scenario or "other", []).append(v)
     margin = 0.97
     for _ in range(6):
         cap = int(limit * margin)
