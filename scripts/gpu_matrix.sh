@@ -1,32 +1,45 @@
 #!/usr/bin/env bash
-# The paper's experiment matrix (every scenario x the matrix's methods x its seeds, each run followed
-# by its stress test; push-franka runs also validated on CPU MuJoCo) in one bounded call on a CUDA
-# machine, resumable across calls:
+# The paper's experiment matrix on a CUDA machine, one bounded call at a time, each call resuming
+# what the last one left (the GPU campaign, scripts/campaign.py):
 #
-#   OUT=out RUNS_IN=runs.tar.gz DEADLINE=480 scripts/gpu_matrix.sh
+#   OUT=out DEADLINE=540 scripts/gpu_matrix.sh
 #
 # - installs the wheel bundle (.whl/, made by scripts/build_wheels.sh) with scripts/gpu_env.sh;
-# - unpacks RUNS_IN (a runs.tar.gz an earlier call wrote, if given) so finished runs are skipped
-#   and interrupted ones resume from their checkpoints;
-# - starts one `mjx-robust matrix` per scenario at once (JOBS runs at a time each: the processes
-#   share the GPU, XLA_PYTHON_CLIENT_PREALLOCATE=false) with --deadline-s, so every run stops at a
-#   round boundary with its checkpoint before the call's limit;
-# - then validates finished push-franka runs on CPU MuJoCo (VALIDATE_SAMPLES fresh objects);
-# - writes $OUT/runs.tar.gz (every run folder, resumable), $OUT/gpu_matrix.log and
-#   $OUT/status.txt (which runs are finished, per scenario). At most 8 files come back.
+# - unpacks the committed run archives (benchmarks/claims, benchmarks/efficacy, benchmarks/paper and
+#   benchmarks/campaign/campaign-*.tar.gz; CAMPAIGN_ARCHIVES="a.tar.gz b.tar.gz" instead), then
+#   RUNS_IN if given, into WORK/runs: of several copies of a run the one furthest along is kept;
+# - writes `campaign.py plan` (finished / partial / missing of every expected run) into the log and
+#   runs `campaign.py next`'s command lines at once: one `mjx-robust matrix SCENARIO --methods M
+#   --seeds ... --batch` process per scenario and method (runs to resume first), each with its GPU
+#   memory cap (XLA_PYTHON_CLIENT_MEM_FRACTION, from the measured peaks of
+#   benchmarks/campaign/memory.jsonl, or a guess said so) and `timeout -s INT` so that it stops at a
+#   round boundary, with its checkpoint, before the call's end; `--deadline-s` stops it starting a
+#   stress test that cannot finish; finished push-franka runs are validated on CPU MuJoCo on the
+#   host's cores meanwhile; each process runs under `campaign.py measure`, which appends its peak
+#   GPU memory to $OUT/memory.jsonl (the committed lines first);
+# - validates the push-franka runs finished during the call while time is left (VALIDATE_SAMPLES);
+# - packs every finished and checkpointed run folder into at most 6 files $OUT/campaign-*.tar.gz of
+#   at most 16 MiB (`campaign.py pack`: it prints finished / partial and the seconds of each run);
+#   with $OUT/gpu_matrix.log (the plans before and after, every process's output) and
+#   $OUT/memory.jsonl that is 8 files at most. Commit them: benchmarks/campaign/README.md says how.
 #
-# SMOKE=1: a tiny version (two scenarios, 2 rounds, 1,000 stress samples) to test it on a CPU.
-# NO_WHEELS=1: use the packages this Python has. SCENARIOS="a b": a subset. METHODS=mala,dr and
-# SEEDS=0,1: a smaller matrix. CPU_SCENARIOS="a b": scenarios run on the host's CPU cores instead
-# (JAX_PLATFORMS=cpu, one process per run, XLA on one thread each), beside the GPU ones: the
-# latency-bound pure-JAX games gain nothing from the card. STRESS=N: stress samples. The defaults of
-# METHODS, SEEDS and STRESS are the library's (`mjx-robust defaults` prints them).
-# BATCH=1: one process per (scenario, method) with `matrix --batch` (the seeds of a method share one
-# compiled round), each under `timeout -s INT` at 85 % of DEADLINE so its checkpoints are packed;
-# MEMFRAC=0.03 (and MEMFRAC_<scenario>=...) caps each GPU process's share of the card. CPU_SCENARIOS
-# keep one single-threaded process per run unless CPU_BATCH=1.
-# VARIANT=paper: the paper's exact method (config.paper_settings()) in RUNS/SCENARIO-paper, plus
-# PAPER_SET_<scenario>="k=v k=v" for a scenario whose own defaults depart from the paper.
+# DEADLINE: the call's seconds, packing included. SCENARIOS="a b", METHODS=mala,dr, SEEDS=0,1: a
+# subset (defaults: the paper's eight scenarios and `mjx-robust defaults`). VARIANT=paper: the paper's
+# exact method (config.paper_settings()) in RUNS/SCENARIO-paper. MEMFRAC=0.03 (and
+# MEMFRAC_<scenario>=..., the name with _ for -) fixes the memory fraction of the GPU processes
+# instead of the table's. CPU_SCENARIOS="a b": those scenarios' processes on the host's CPU cores
+# (JAX_PLATFORMS=cpu). CARD_GIB: the card's memory (default: nvidia-smi's, else 80). SMOKE=1: a tiny
+# version (toy-gaussian and search-3v5, 2 rounds, starting from no archive) to test it on a CPU.
+# NO_WHEELS=1: use the packages this Python has. DRY_RUN=1: plan and print the commands, run none.
+#
+# CAMPAIGN=0: the earlier single-call matrix instead, resumable through $OUT/runs.tar.gz and RUNS_IN:
+# one `mjx-robust matrix` per scenario at once (JOBS runs at a time each) with --deadline-s, then the
+# push-franka validations, then $OUT/runs.tar.gz, $OUT/gpu_matrix.log and $OUT/status.txt. There,
+# STRESS=N sets the stress samples; BATCH=1 runs one process per (scenario, method) with `matrix
+# --batch`, each under `timeout -s INT` at 85 % of DEADLINE, capped by MEMFRAC / MEMFRAC_<scenario>
+# (default 0.03); CPU_SCENARIOS keep one single-threaded process per run unless CPU_BATCH=1; and
+# PAPER_SET_<scenario>="k=v k=v" adds keys for a scenario whose own defaults depart from the paper.
+# The defaults of METHODS, SEEDS and STRESS are the library's (`mjx-robust defaults` prints them).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/gpu_out}
@@ -46,6 +59,70 @@ else
   . scripts/gpu_env.sh || { echo "[gpu_matrix] wheel install failed"; exit 1; }
 fi
 PY=${GPU_ENV_PYTHON:-python3}
+
+if [ "${CAMPAIGN:-1}" = 1 ]; then
+  RUNS=$WORK/runs
+  mkdir -p "$RUNS"
+  SEL=(--variant "${VARIANT:-defaults}")
+  if [ "${SMOKE:-0}" = 1 ]; then
+    SCENARIOS=${SCENARIOS:-"toy-gaussian search-3v5"}
+    for kv in rounds=2 substeps=2 n_designs=3 n_failures=3 test_samples=8 validation_samples=8 stress_samples=64 stress_batch=64; do
+      SEL+=(--set "$kv")
+    done
+  elif [ -n "${CAMPAIGN_ARCHIVES:-}" ]; then
+    # shellcheck disable=SC2086  # a list of files
+    $PY scripts/campaign.py unpack --runs "$RUNS" $CAMPAIGN_ARCHIVES || { echo "[gpu_matrix] unpack failed"; exit 1; }
+  else
+    $PY scripts/campaign.py unpack --runs "$RUNS" || { echo "[gpu_matrix] unpack failed"; exit 1; }
+  fi
+  if [ -n "${RUNS_IN:-}" ] && [ -f "$RUNS_IN" ]; then
+    $PY scripts/campaign.py unpack --runs "$RUNS" "$RUNS_IN" || { echo "[gpu_matrix] unpack of $RUNS_IN failed"; exit 1; }
+  fi
+  [ -n "${SCENARIOS:-}" ] && SEL+=(--scenarios "$(echo $SCENARIOS | tr ' ' ',')")
+  [ -n "${METHODS:-}" ] && SEL+=(--methods "$METHODS")
+  [ -n "${SEEDS:-}" ] && SEL+=(--seeds "$SEEDS")
+  NEXT=(--card-gib "${CARD_GIB:-$( (nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits 2>/dev/null || echo 81920) | head -1 | awk '{printf "%.1f", $1 / 1024}')}")
+  [ -n "${CPU_SCENARIOS:-}" ] && NEXT+=(--cpu-scenarios "$(echo $CPU_SCENARIOS | tr ' ' ',')")
+  [ -n "${MEMFRAC:-}" ] && NEXT+=(--fraction "*=$MEMFRAC")
+  for v in $(compgen -v MEMFRAC_); do NEXT+=(--fraction "$(echo "${v#MEMFRAC_}" | tr _ -)=${!v}"); done
+  [ -f benchmarks/campaign/memory.jsonl ] && cp benchmarks/campaign/memory.jsonl "$OUT/memory.jsonl"
+  touch "$OUT/memory.jsonl"
+  echo "[gpu_matrix] the plan before this call:"
+  $PY scripts/campaign.py plan --runs "$RUNS" "${SEL[@]}"
+  left=$((DEADLINE - ($(date +%s) - t_start)))
+  $PY scripts/campaign.py next --runs "$RUNS" "${SEL[@]}" "${NEXT[@]}" --seconds "$left" --python "$PY" \
+    --memory-log "$OUT/memory.jsonl" --validate-samples "$VALIDATE_SAMPLES" > "$WORK/next.txt" || { echo "[gpu_matrix] next failed"; exit 1; }
+  cat "$WORK/next.txt"
+  pids=()
+  n=0
+  while IFS= read -r line; do
+    case $line in '#'* | '') continue ;; esac
+    n=$((n + 1))
+    if [ "${DRY_RUN:-0}" = 1 ]; then continue; fi
+    bash -c "$line" > "$WORK/process_$n.log" 2>&1 &
+    pids+=($!)
+  done < "$WORK/next.txt"
+  echo "[gpu_matrix] started ${#pids[@]} of $n processes after $(($(date +%s) - t_start)) s"
+  for p in "${pids[@]}"; do wait "$p"; done
+  echo "[gpu_matrix] processes done after $(($(date +%s) - t_start)) s"
+  # push-franka runs finished during this call: CPU MuJoCo validation while time is left
+  for d in "$RUNS"/push-franka*/*/; do
+    [ -f "$d/summary.json" ] && [ ! -f "$d/validation.json" ] || continue
+    [ "${DRY_RUN:-0}" = 1 ] && break
+    left=$((DEADLINE - ($(date +%s) - t_start) - 40))
+    [ $left -gt 30 ] || { echo "[gpu_matrix] no time left to validate $d"; break; }
+    JAX_PLATFORMS=cpu timeout -s INT -k 10 "$left" $PY -m mjx_robust.cli validate "$d" --backend cpu --samples "$VALIDATE_SAMPLES" \
+      > "$WORK/validate_$(basename "$d").log" 2>&1 && echo "[gpu_matrix] validated $d" || echo "[gpu_matrix] validation of $d did not finish"
+  done
+  for f in "$WORK"/process_*.log "$WORK"/validate_*.log; do
+    [ -f "$f" ] && { echo "[gpu_matrix] === $(basename "$f")"; cat "$f"; }
+  done
+  echo "[gpu_matrix] the plan after this call:"
+  $PY scripts/campaign.py plan --runs "$RUNS" "${SEL[@]}"
+  $PY scripts/campaign.py pack --runs "$RUNS" --out "$OUT" --max-files 6 || echo "[gpu_matrix] pack failed"
+  echo "[gpu_matrix] done in $(($(date +%s) - t_start)) s"
+  exit 0
+fi
 
 RUNS=$WORK/runs
 mkdir -p "$RUNS"
