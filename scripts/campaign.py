@@ -441,7 +441,10 @@ def plan_rows(
         row: dict[str, Any] = {"variant": variant, "scenario": s, "method": m, "seed": k, "state": "missing"}
         if v is None:
             config, _ = expected_record(s, m, variant, sets)
-            row.update(round=0, rounds=config.get("rounds"), stress=None, stress_wanted=config.get("stress_samples"))
+            row.update(
+                round=0, rounds=config.get("rounds"), stress=None, stress_wanted=config.get("stress_samples"), seconds=None, device=None
+            )
+            row.update(source=None, stale=None)
         else:
             row.update(
                 state=v.state,
@@ -499,7 +502,7 @@ def plan_table(rows: Sequence[Mapping[str, Any]]) -> str:
         val = ("yes" if r["validated"] else "no") if "validated" in r and r["state"] == "finished" else "-"
         sec = f"{r['seconds']:.0f}" if isinstance(r.get("seconds"), (int, float)) else "-"
         note = f"stale: {r['stale']}" if r.get("stale") else ""
-        cells.append((r["scenario"], r["method"], str(r["seed"]), _cell_state(r), stress, val, sec, r.get("source", "-"), note))
+        cells.append((r["scenario"], r["method"], str(r["seed"]), _cell_state(r), stress, val, sec, r.get("source") or "-", note))
     widths = [max(len(c[i]) for c in [head, *cells]) for i in range(len(head) - 1)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)) + "  " + head[-1]]
     lines += ["  ".join(c.ljust(w) for c, w in zip(cell, widths)) + "  " + cell[-1] for cell in cells]
@@ -660,8 +663,6 @@ def next_job(
             "stress": [r for r in members if r["state"] == "finished"],
             "new": [r for r in members if r["state"] == "missing"],
         }
-        if by_kind["resume"] and by_kind["stress"]:  # finished runs' stress tests go with the resumed ones
-            by_kind["resume"] += by_kind.pop("stress")
         for kind, mine in by_kind.items():
             if not mine:
                 continue
