@@ -90,19 +90,19 @@ PACKED = tuple(f for f in KNOWN_FILES if not f.endswith(".rrd") and f != LOCK_FI
 VARIANTS = ("defaults", "paper")
 GIB = 1 << 30
 
-#: GPU memory of one ``matrix --batch`` process of 4 seeds, in GiB, where no peak is measured yet
-#: (benchmarks/campaign/memory.jsonl): guesses, on the safe side, with what they rest on.
-MEMORY_GUESSES: dict[str, tuple[float, str]] = {
-    "search-6v10": (6.0, "a process of one run capped at 4 % of an 80 GiB H100 (3.2 GiB) finished (benchmarks/efficacy/README.md)"),
-    "search-12v20": (8.0, "16 processes of one run each shared a 141 GiB H200 uncapped (benchmarks/efficacy/README.md)"),
-    "grid-14": (6.0, "not run on a GPU at the defaults; grid-57's one-run processes fit in 3.2 GiB"),
-    "grid-57": (6.0, "a process of one run capped at 3.2 GiB (4 % of an H100) finished (benchmarks/efficacy/README.md)"),
-    "f16-gcas": (6.0, "a process of one run capped at 3.2 GiB ran its rounds (benchmarks/efficacy/README.md)"),
-    "formation-5": (12.0, "one-run processes ran out of memory at 3.2 GiB with 4x the prior samples of today's defaults"),
-    "formation-10": (16.0, "as formation-5, twice the drones"),
-    "push-franka": (24.0, "no GPU round has finished yet (its first compile took more than 300 s: benchmarks/gpu/README.md)"),
+#: GPU memory of one ``matrix --batch`` process where no peak is measured yet (benchmarks/campaign/memory.jsonl):
+#: (GiB for one seed, GiB for each further seed batched, what the guess rests on); on the safe side.
+MEMORY_GUESSES: dict[str, tuple[float, float, str]] = {
+    "search-6v10": (3.2, 1.0, "a process of one run capped at 4 % of an 80 GiB H100 (3.2 GiB) finished (benchmarks/efficacy/README.md)"),
+    "search-12v20": (4.0, 1.5, "16 processes of one run each shared a 141 GiB H200 uncapped (benchmarks/efficacy/README.md)"),
+    "grid-14": (3.2, 1.0, "not run on a GPU at the defaults; grid-57's one-run processes fit in 3.2 GiB"),
+    "grid-57": (3.2, 1.0, "a process of one run capped at 3.2 GiB (4 % of an H100) finished (benchmarks/efficacy/README.md)"),
+    "f16-gcas": (3.2, 1.0, "a process of one run capped at 3.2 GiB ran its rounds (benchmarks/efficacy/README.md)"),
+    "formation-5": (6.0, 2.0, "one-run processes ran out of memory at 3.2 GiB with 4x the prior samples of today's defaults"),
+    "formation-10": (8.0, 3.0, "as formation-5, twice the drones"),
+    "push-franka": (12.0, 4.0, "no GPU round has finished yet (its first compile took more than 300 s: benchmarks/gpu/README.md)"),
 }
-DEFAULT_GUESS_GIB = 8.0
+DEFAULT_GUESS = (4.0, 2.0, "nothing known")
 #: seconds per round of one run on a GPU where the archives hold no GPU run of the scenario:
 #: (first round, compile included; each later round; where the figure comes from)
 ROUND_FIGURES: dict[str, tuple[float | None, float | None, str]] = {
@@ -138,6 +138,7 @@ class Version:
     next_round: int | None = None
     elapsed: float | None = None
     damaged: str | None = None
+    resumable: bool = True  # False: a partial copy the code cannot resume (stale); set by merge_versions
 
     @property
     def record(self) -> dict[str, Any]:
@@ -208,8 +209,9 @@ class Version:
 
     @property
     def progress(self) -> tuple:
-        """What "further along" compares: finished, rounds done, stress test at the run's size, stress samples, validated."""
-        return (self.state == "finished", self.rounds_done, self.stress_ok, self.stress_samples or 0, self.validated)
+        """What "further along" compares: finished; then a partial copy the code can resume before one it
+        cannot; rounds done, stress test at the run's size, stress samples, validated."""
+        return (self.state == "finished", self.resumable, self.rounds_done, self.stress_ok, self.stress_samples or 0, self.validated)
 
 
 def _checkpoint_numbers(data: bytes) -> tuple[int, float]:
@@ -348,13 +350,16 @@ def run_key(version: Version) -> tuple[str, str, str, int] | None:
     return (variant_of(version), version.scenario, version.method, version.seed)
 
 
-def merge_versions(versions: Sequence[Version]) -> dict[tuple, Version]:
-    """Run key -> its copy furthest along (:attr:`Version.progress`; the first copy on a tie)."""
+def merge_versions(versions: Sequence[Version], sets: Mapping[str, str] | None = None) -> dict[tuple, Version]:
+    """Run key -> its copy furthest along (:attr:`Version.progress`; the first copy on a tie). A partial
+    copy is resumable unless it is stale against what the code builds with ``sets``."""
     best: dict[tuple, Version] = {}
     for v in sorted(versions, key=lambda v: v.order):
         key = run_key(v)
         if key is None or v.damaged:
             continue
+        if v.state == "partial" and key[0] in VARIANTS:
+            v.resumable = stale_reason(v, key[0], dict(sets or {})) is None
         if key not in best or v.progress > best[key].progress:
             best[key] = v
     return best
@@ -432,7 +437,7 @@ def plan_rows(
     """One row per expected run of ``variant``: its state (finished / partial / missing), round of K,
     stress test, validation (push-franka), seconds, where its copy is, and why it is stale if it is."""
     sets = dict(sets or {})
-    best = merge_versions(versions)
+    best = merge_versions(versions, sets)
     rows = []
     for s, m, k in expected_set(scenarios, methods, seeds):
         v = best.get((variant, s, m, k))
@@ -542,7 +547,7 @@ def memory_cap(scenario: str, n_seeds: int, log: Sequence[Mapping[str, Any]], on
 
     Measured: 1.3 x the largest peak a process of the scenario reached (scaled up by seeds when this
     process batches more seeds than that one; never below it), and 1.5 x the cap of a process that ran
-    out of memory under it. Otherwise :data:`MEMORY_GUESSES` (scaled by seeds / 4)."""
+    out of memory under it. Otherwise :data:`MEMORY_GUESSES`."""
     peaks, ooms = [], []
     for e in log:
         if e.get("scenario") != scenario or e.get("platform", on) != on:
@@ -558,8 +563,8 @@ def memory_cap(scenario: str, n_seeds: int, log: Sequence[Mapping[str, Any]], on
         if ooms:
             what += f", out of memory under {max(ooms):.2f} GiB"
         return max(gib, 0.5), what + f" ({len(peaks) + len(ooms)} processes, {MEMORY_LOG})", True
-    gib, why = MEMORY_GUESSES.get(scenario, (DEFAULT_GUESS_GIB, "nothing known"))
-    return gib * max(n_seeds, 1) / 4, f"GUESS, not measured: {why}", False
+    one, more, why = MEMORY_GUESSES.get(scenario, DEFAULT_GUESS)
+    return one + more * max(n_seeds - 1, 0), f"GUESS, not measured: {why}", False
 
 
 def round_seconds(scenario: str, method: str, variant: str, versions: Sequence[Version]) -> tuple[float | None, float | None, str]:
@@ -674,7 +679,15 @@ def next_job(
             done = max((r["round"] / r["rounds"] for r in mine if r["rounds"]), default=0.0)
             fits = est is not None and est <= timeout_s - _stress_reserve(scenario)
             rank = {"resume": 0, "stress": 1, "new": 2}[kind]
-            order = (rank, -done if kind == "resume" else 0, not fits, est if est is not None else math.inf, scenario, method)
+            order = (
+                rank,
+                variant != "defaults",
+                -done if kind == "resume" else 0,
+                not fits,
+                math.inf if est is None else est,
+                scenario,
+                method,
+            )
             candidates.append((order, proc))
     candidates.sort(key=lambda c: c[0])
     chosen: list[Process] = []
@@ -781,8 +794,12 @@ def job_text(job: Mapping[str, Any]) -> str:
         )
     for p in job["left_out"]:
         lines.append(f"# not in this job: {p['kind']} {p['variant']} {p['scenario']} {p['method']} seeds {p['seeds']}: {p['why']}")
+    by_reason: dict[str, list[str]] = {}
     for s in job["stale"]:
-        lines.append(f"# stale, left alone (move the folder away to start it again): {s}")
+        run, _, why = s.partition(": ")
+        by_reason.setdefault(why, []).append(run)
+    for why, runs in by_reason.items():
+        lines.append(f"# stale, left alone (move the folder away to start it again): {len(runs)} runs {why}: {', '.join(runs)}")
     lines += [p["command"] for p in job["processes"]]
     lines += [v["command"] for v in job["validations"]]
     return "\n".join(lines)
@@ -941,8 +958,12 @@ def _recover(runs: Path) -> None:
         shutil.rmtree(new)
 
 
-def unpack(archives: Sequence[str | os.PathLike], runs: str | os.PathLike, *, log: Callable[[str], None] = print) -> dict[str, int]:
-    """Merge ``archives`` (in order) into the runs folder ``runs``; returns counts."""
+def unpack(
+    archives: Sequence[str | os.PathLike], runs: str | os.PathLike, *, drop_stale: bool = False, log: Callable[[str], None] = print
+) -> dict[str, int]:
+    """Merge ``archives`` (in order) into the runs folder ``runs``; returns counts. ``drop_stale``: leave out
+    the archives' partial copies that the code cannot resume, so that those runs start again (a fresh copy
+    then wins over the stale one in later merges, however far that one got)."""
     runs = Path(runs)
     runs.mkdir(parents=True, exist_ok=True)
     _recover(runs)
@@ -952,6 +973,18 @@ def unpack(archives: Sequence[str | os.PathLike], runs: str | os.PathLike, *, lo
         if not Path(a).is_file():
             raise CampaignError(f"{a} is not an archive file")
         incoming += [v for v in _tar_versions(Path(a), order) if v.state != "started"]
+    dropped = 0
+    if drop_stale:
+        keep = []
+        for v in incoming:
+            key = run_key(v)
+            stale = v.state == "partial" and key is not None and key[0] in VARIANTS and stale_reason(v, key[0], {})
+            if stale:
+                log(f"left out {v.source}:{v.where} (round {v.next_round} of {v.rounds}): stale, {stale}")
+                dropped += 1
+            else:
+                keep.append(v)
+        incoming = keep
     best = merge_versions(here + incoming)
     existing = {run_key(v): v for v in here if run_key(v) is not None}
     wanted: dict[str, dict[str, Path]] = {}  # archive -> {member folder: destination}
@@ -987,6 +1020,7 @@ def unpack(archives: Sequence[str | os.PathLike], runs: str | os.PathLike, *, lo
     counts = {
         "unpacked": written,
         "kept": sum(1 for key, v in best.items() if v.order == -1),
+        "dropped": dropped,
         "finished": sum(v.state == "finished" for v in final),
         "partial": sum(v.state == "partial" for v in final),
     }
@@ -1181,7 +1215,7 @@ def _cmd_pack(args) -> int:
 
 def _cmd_unpack(args) -> int:
     archives = args.archives or [str(p) for p in default_sources(ROOT, args.campaign_dir)]
-    unpack(archives, args.runs)
+    unpack(archives, args.runs, drop_stale=args.drop_stale)
     return 0
 
 
@@ -1236,6 +1270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("archives", nargs="*", help="default: the committed archives, then the campaign folder's")
     p.add_argument("--runs", required=True)
     p.add_argument("--campaign-dir", default=CAMPAIGN_DIR)
+    p.add_argument("--drop-stale", action="store_true", help="leave out partial copies the code cannot resume (their runs start again)")
     p.set_defaults(func=_cmd_unpack)
 
     p = sub.add_parser("measure", help="run `mjx-robust ARGS` in this process and log its peak device memory")

@@ -31,6 +31,8 @@
 # (JAX_PLATFORMS=cpu). CARD_GIB: the card's memory (default: nvidia-smi's, else 80). SMOKE=1: a tiny
 # version (toy-gaussian and search-3v5, 2 rounds, starting from no archive) to test it on a CPU.
 # NO_WHEELS=1: use the packages this Python has. DRY_RUN=1: plan and print the commands, run none.
+# DROP_STALE=0: keep the archives' partial runs that today's code cannot resume (by default they are
+# left out, so that those runs start again; the committed archives keep them either way).
 #
 # CAMPAIGN=0: the earlier single-call matrix instead, resumable through $OUT/runs.tar.gz and RUNS_IN:
 # one `mjx-robust matrix` per scenario at once (JOBS runs at a time each) with --deadline-s, then the
@@ -69,14 +71,19 @@ if [ "${CAMPAIGN:-1}" = 1 ]; then
     for kv in rounds=2 substeps=2 n_designs=3 n_failures=3 test_samples=8 validation_samples=8 stress_samples=64 stress_batch=64; do
       SEL+=(--set "$kv")
     done
+  fi
+  UNPACK=()
+  [ "${DROP_STALE:-1}" = 1 ] && UNPACK+=(--drop-stale)  # partial copies today's code cannot resume start again
+  if [ "${SMOKE:-0}" = 1 ]; then
+    :
   elif [ -n "${CAMPAIGN_ARCHIVES:-}" ]; then
     # shellcheck disable=SC2086  # a list of files
-    $PY scripts/campaign.py unpack --runs "$RUNS" $CAMPAIGN_ARCHIVES || { echo "[gpu_matrix] unpack failed"; exit 1; }
+    $PY scripts/campaign.py unpack --runs "$RUNS" "${UNPACK[@]}" $CAMPAIGN_ARCHIVES || { echo "[gpu_matrix] unpack failed"; exit 1; }
   else
-    $PY scripts/campaign.py unpack --runs "$RUNS" || { echo "[gpu_matrix] unpack failed"; exit 1; }
+    $PY scripts/campaign.py unpack --runs "$RUNS" "${UNPACK[@]}" || { echo "[gpu_matrix] unpack failed"; exit 1; }
   fi
   if [ -n "${RUNS_IN:-}" ] && [ -f "$RUNS_IN" ]; then
-    $PY scripts/campaign.py unpack --runs "$RUNS" "$RUNS_IN" || { echo "[gpu_matrix] unpack of $RUNS_IN failed"; exit 1; }
+    $PY scripts/campaign.py unpack --runs "$RUNS" "${UNPACK[@]}" "$RUNS_IN" || { echo "[gpu_matrix] unpack of $RUNS_IN failed"; exit 1; }
   fi
   [ -n "${SCENARIOS:-}" ] && SEL+=(--scenarios "$(echo $SCENARIOS | tr ' ' ',')")
   [ -n "${METHODS:-}" ] && SEL+=(--methods "$METHODS")

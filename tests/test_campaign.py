@@ -317,3 +317,26 @@ def test_gpu_matrix_sh_unpacks_plans_and_packs(tmp_path, finished_run):
     # the finished run is stale against the defaults (it has tiny sizes): left alone, and seed 3 is new
     assert "stale, left alone" in log and f"--methods {m} --seeds 3 --runs {work}/runs --batch" in log
     assert "1 runs finished, 0 partial" in log
+
+
+def test_a_partial_copy_the_code_can_resume_wins_over_a_stale_one(tmp_path, finished_run):
+    m = _method(finished_run)
+    config, params = campaign.expected_record("toy-gaussian", m, "defaults", {})
+    record = {"scenario": "toy-gaussian", "method": m, "seed": 7, "config": config, "params": params}
+    fresh, stale = tmp_path / "fresh", tmp_path / "stale"
+    _write_json(fresh / "run.json", record)
+    _checkpoint(fresh, 1, 1.0)
+    _write_json(stale / "run.json", {**record, "params": {**params, "gone": 1}})  # a parameter today's code does not have
+    _checkpoint(stale, 3, 9.0)
+    old = _tar(tmp_path / "old.tar.gz", {"runs/toy-gaussian/r7": stale})
+    new = _tar(tmp_path / "new.tar.gz", {"runs/toy-gaussian/r7": fresh})
+    (best,) = campaign.merge_versions(campaign.read_versions([old, new])).values()
+    assert best.source == str(new) and best.next_round == 1  # round 1 it can resume beats round 3 it cannot
+    # the stale copy alone: the plan says why
+    assert campaign.plan_rows(campaign.read_versions([old]), "defaults", ["toy-gaussian"], [m], [7])[0]["stale"].startswith(
+        "recorded with gone=1"
+    )
+    # unpack --drop-stale leaves the stale copy out, so the run starts again
+    counts = campaign.unpack([old], tmp_path / "runs", drop_stale=True, log=lambda msg: None)
+    assert counts["dropped"] == 1 and counts["unpacked"] == 0 and not (tmp_path / "runs" / "toy-gaussian").exists()
+    assert campaign.unpack([old], tmp_path / "runs", log=lambda msg: None)["unpacked"] == 1
