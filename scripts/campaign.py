@@ -13,9 +13,10 @@
   has its stress test at the run's own size and, for push-franka, its CPU MuJoCo validation. It
   reads the committed archives (:data:`ARCHIVES` and the campaign folder's ``campaign-*.tar.gz``)
   member by member, without unpacking them, or a runs folder (``--runs``). Where several copies of a
-  run exist, the one furthest along counts (finished, then rounds done, then its stress test and
-  validation; the first copy on a tie). A run whose recorded configuration or parameters differ from
-  what the code builds now is marked stale: ``mjx-robust matrix`` refuses to resume or report it.
+  run exist, the one furthest along counts (finished; then a partial copy the code can resume before
+  one it cannot; then rounds done, its stress test and validation; the first copy on a tie). A run
+  whose recorded configuration or parameters differ from what the code builds now is marked stale:
+  ``mjx-robust matrix`` refuses to resume or report it, so ``next`` leaves it alone.
 - ``next`` turns the plan into one GPU job's command lines: one ``mjx-robust matrix SCENARIO --methods M
   --seeds ... --batch`` process per scenario and method (runs to resume first, then runs that only
   lack their stress test, then new ones), each with a GPU memory cap
@@ -34,7 +35,9 @@
   checkpoint's ``elapsed``).
 - ``unpack`` merges archives into a runs directory, each run at ``RUNS/SCENARIO[-paper]/METHOD-sSEED``
   (what ``mjx-robust matrix --runs RUNS [--tag paper]`` uses): a later archive's copy of a run (or
-  the archive's against the folder's own) replaces it only if it is further along.
+  the archive's against the folder's own) replaces it only if it is further along; a folder is
+  replaced whole (written beside it, then renamed). ``--drop-stale`` leaves out the partial copies
+  the code cannot resume, so that those runs start again.
 - ``measure`` runs ``mjx-robust ARGS`` in this process and appends one JSON line to ``--log``: the
   command, its exit status, its seconds and the device's peak memory in use (JAX's memory stats;
   none on a CPU), or that it ran out of memory under its cap. ``next`` reads these lines.
