@@ -178,20 +178,33 @@ def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenar
         raise RunDirError(f"cannot resume {folder}: it was started with scenario={stored['scenario']!r}, not {scenario.name!r}")
     if stored["seed"] != seed:
         raise RunDirError(f"cannot resume {folder}: it was started with seed={stored['seed']!r}, not {seed!r}")
-    for part, now in (("config", scenario.config.to_dict()), ("params", scenario.params_dict())):
-        was, now = stored[part], _plain(now)
-        if not isinstance(was, Mapping):
+    for part in ("config", "params"):
+        if not isinstance(stored[part], Mapping):
             raise RunDirError(f"cannot resume {folder}: {where.name}: {part} is not a JSON object")
-        was, now = _flat(was), _flat(now)
+    differs = record_difference(stored, scenario.config, scenario.params_dict())
+    if differs is not None:
+        raise RunDirError(f"cannot resume {folder}: it was started with {differs}")
+
+
+def record_difference(stored: Mapping[str, Any], config, params: Mapping[str, Any]) -> str | None:
+    """How a folder's recorded ``config`` and ``params`` differ from a run's (``name=stored, not now``),
+    or None where they are the same run: leaf by leaf, a value spelled the way an older version wrote
+    it counts as its reading now, and a setting added since (absent from the record) counts as
+    the same where its value is the one that behaves as before (:data:`ABSENT_MEANS`)."""
+    for part, now in (("config", config.to_dict()), ("params", params)):
+        was = stored.get(part)
+        if not isinstance(was, Mapping):
+            return f"no {part} record"
+        was, now = _flat(was), _flat(_plain(now))
         for name in sorted(set(was) | set(now)):
             before, after = was.get(name, _ABSENT), now.get(name, _ABSENT)
             if before is _ABSENT and ABSENT_MEANS.get(part, {}).get(name, _ABSENT) == after:
                 continue  # a setting this version added, at the value that behaves as the version that wrote the folder
-            if part == "config" and before is not _ABSENT and after is not _ABSENT and _config_value(scenario, name, before) == after:
+            if part == "config" and before is not _ABSENT and after is not _ABSENT and _config_value(config, name, before) == after:
                 continue  # the same setting spelled as an older version wrote it (adapt_step_size=false is 'none')
             if before != after:
-                shown = lambda v: "(absent)" if v is _ABSENT else repr(v)  # noqa: E731
-                raise RunDirError(f"cannot resume {folder}: it was started with {name}={shown(before)}, not {shown(after)}")
+                return f"{name}={'(absent)' if before is _ABSENT else repr(before)}, not {'(absent)' if after is _ABSENT else repr(after)}"
+    return None
 
 
 _ABSENT = object()
@@ -215,10 +228,10 @@ def _flat(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _config_value(scenario: Scenario, name: str, value: Any) -> Any:
+def _config_value(config, name: str, value: Any) -> Any:
     """``value`` of run-config key ``name`` as this version stores it (None where it does not read)."""
     try:
-        return _plain(scenario.config.replace(**{name: value}).to_dict()[name])
+        return _plain(config.replace(**{name: value}).to_dict()[name])
     except (ConfigError, TypeError, ValueError, KeyError):
         return None
 

@@ -378,7 +378,7 @@ def _plain(value: Any) -> Any:
     return json.loads(json.dumps(jsonable(value)))
 
 
-def expected_record(scenario: str, method: str, variant: str, sets: Mapping[str, str]) -> tuple[dict, dict]:
+def expected_record(scenario: str, method: str, variant: str, sets: Mapping[str, str]) -> tuple[RunConfig, dict]:
     """``(config, params)`` that ``mjx-robust matrix SCENARIO --methods METHOD`` builds now for the variant."""
     key = (scenario, method, variant, tuple(sorted(sets.items())))
     if key not in _EXPECTED:
@@ -387,36 +387,24 @@ def expected_record(scenario: str, method: str, variant: str, sets: Mapping[str,
         item = scenarios.spec(scenario)
         run, params = scenarios.split_overrides(item, {**variant_overrides(variant, sets), "method": method})
         config = RunConfig().replace(**dict(item.run)).replace(**run)
-        _EXPECTED[key] = (_plain(config.to_dict()), _plain(as_dict(params)))
+        _EXPECTED[key] = (config, _plain(as_dict(params)))
     return _EXPECTED[key]
 
 
 def stale_reason(version: Version, variant: str, sets: Mapping[str, str]) -> str | None:
     """Why ``mjx-robust matrix`` would refuse this copy (its configuration or parameters differ from what
-    the code builds now), or None."""
+    the code builds now, by the runner's own rule), or None."""
+    from mjx_robust.runner import record_difference
+
     try:
         config, params = expected_record(version.scenario, version.method, variant, sets)
     except MjxRobustError as exc:
         return f"the code cannot build it ({exc})"
-    for part, now in (("config", config), ("params", params)):
-        was = version.record.get(part)
-        if not isinstance(was, dict):
+    for part in ("config", "params"):
+        if not isinstance(version.record.get(part), dict):
             return f"its record lacks {part}"
-        was, now = _flat(was), _flat(now)
-        for name in sorted(set(was) | set(now)):
-            if was.get(name, "(absent)") != now.get(name, "(absent)"):
-                return f"recorded with {name}={was.get(name, '(absent)')!r}, the code now has {now.get(name, '(absent)')!r}"
-    return None
-
-
-def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in data.items():
-        if isinstance(v, Mapping):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
+    differs = record_difference(version.record, config, params)
+    return None if differs is None else f"recorded with {differs.replace(', not ', ', the code now has ')}"
 
 
 # -- plan -----------------------------------------------------------------------------------------
@@ -449,9 +437,7 @@ def plan_rows(
         row: dict[str, Any] = {"variant": variant, "scenario": s, "method": m, "seed": k, "state": "missing"}
         if v is None:
             config, _ = expected_record(s, m, variant, sets)
-            row.update(
-                round=0, rounds=config.get("rounds"), stress=None, stress_wanted=config.get("stress_samples"), seconds=None, device=None
-            )
+            row.update(round=0, rounds=config.rounds, stress=None, stress_wanted=config.stress_samples, seconds=None, device=None)
             row.update(source=None, stale=None)
         else:
             row.update(

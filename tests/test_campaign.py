@@ -322,7 +322,7 @@ def test_gpu_matrix_sh_unpacks_plans_and_packs(tmp_path, finished_run):
 def test_a_partial_copy_the_code_can_resume_wins_over_a_stale_one(tmp_path, finished_run):
     m = _method(finished_run)
     config, params = campaign.expected_record("toy-gaussian", m, "defaults", {})
-    record = {"scenario": "toy-gaussian", "method": m, "seed": 7, "config": config, "params": params}
+    record = {"scenario": "toy-gaussian", "method": m, "seed": 7, "config": campaign._plain(config.to_dict()), "params": params}
     fresh, stale = tmp_path / "fresh", tmp_path / "stale"
     _write_json(fresh / "run.json", record)
     _checkpoint(fresh, 1, 1.0)
