@@ -27,6 +27,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 
 from rich.console import Console
@@ -198,11 +199,15 @@ def _cmd_estimate(args) -> int:
 
 def _cmd_sanity(args) -> int:
     from mjx_robust import sanity
-    from mjx_robust.runfolder import check_output_path, write_json
+    from mjx_robust.runfolder import check_size, check_user_output, write_json
 
     overrides = parse_sets(args.set or [])
     if args.json:
-        check_output_path(args.json, links=False)  # a device or a link is refused before computing
+        check_user_output(args.json, "--json")  # a device, a link or a run's own file is refused before computing
+    check_size("stress_samples", args.samples)
+    check_size("stress_batch", args.batch)
+    for name in args.scenarios:  # the sizes of every scenario's run, before anything is allocated
+        _check_run_sizes(name, overrides)
     rows = []
     print(sanity.MARKDOWN_HEADER)
     for name in args.scenarios:
@@ -212,6 +217,16 @@ def _cmd_sanity(args) -> int:
         if args.json:
             write_json(args.json, {"band": list(sanity.BAND), "rows": rows}, links=False)
     return 0
+
+
+def _check_run_sizes(name: str, overrides) -> None:
+    """The size limits of scenario ``name``'s run configuration with ``overrides``, without building it."""
+    from mjx_robust.config import RunConfig
+    from mjx_robust.runfolder import check_run_sizes
+
+    item = scenarios.spec(name)
+    run_overrides, _ = scenarios.split_overrides(item, overrides)
+    check_run_sizes(RunConfig().replace(**dict(item.run)).replace(**run_overrides))
 
 
 def _cmd_validate(args) -> int:
@@ -270,10 +285,10 @@ def _cmd_plot(args) -> int:
 
 def _cmd_report(args) -> int:
     from mjx_robust.experiments import collect, expected_runs, markdown_report
-    from mjx_robust.runfolder import atomic_write_bytes, check_output_path, read_json
+    from mjx_robust.runfolder import atomic_write_bytes, check_user_output, read_json
 
     if args.out:
-        check_output_path(args.out, links=False)  # a device or a link is refused, not replaced
+        check_user_output(args.out, "--out")  # a device, a link or a run's own file is refused, not replaced
     records = collect(args.run_dirs)
     figures = {}
     for item in args.figure or []:
@@ -546,14 +561,80 @@ def _maybe_distributed(args) -> None:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
 
 
+#: commands that compute with JAX (the others read and write files only)
+_COMPUTES = ("run", "stress-test", "record", "estimate", "validate", "matrix", "reproduce", "sanity")
+
+
+def _check_backend() -> None:
+    """The JAX backend ``JAX_PLATFORMS`` names can start, else one line saying so and how to run on
+    CPU (JAX raises a RuntimeError, or a bare AssertionError for ``cuda``, on first use)."""
+    platforms = os.environ.get("JAX_PLATFORMS", "").strip()
+    if platforms in ("", "cpu"):
+        return
+    import jax
+
+    try:
+        jax.devices()
+    except (RuntimeError, AssertionError) as exc:
+        why = _one_line(exc) or "no backend started"
+        gpu = any(p in platforms.lower() for p in ("gpu", "cuda", "rocm"))
+        what = "this machine has no GPU backend (no GPU, or a JAX without CUDA)" if gpu else "JAX knows no such backend here"
+        raise MjxRobustError(
+            f"JAX_PLATFORMS={platforms}: {what} ({why[:160]}); run on CPU with JAX_PLATFORMS=cpu (or unset it), "
+            "or on a GPU machine with a CUDA JAX (README, running on a GPU machine)"
+        ) from None
+
+
+def _ascii_safe_output() -> None:
+    """stdout and stderr that cannot encode a character (``PYTHONIOENCODING=ascii``, a C locale)
+    write it as a backslash escape instead of failing after the work is done."""
+    import codecs
+
+    for stream in (sys.stdout, sys.stderr):
+        encoding, reconfigure = getattr(stream, "encoding", None), getattr(stream, "reconfigure", None)
+        if not encoding or reconfigure is None:
+            continue
+        try:
+            if codecs.lookup(encoding).name not in ("utf-8", "utf-16", "utf-32"):
+                reconfigure(errors="backslashreplace")
+        except (LookupError, ValueError, OSError):  # an unknown codec, a detached stream: leave it as it is
+            pass
+
+
+def _one_line_warnings(previous):
+    """A ``warnings.showwarning`` that prints a run folder's warning as one line on stderr and hands
+    every other warning to ``previous``."""
+    from mjx_robust.runfolder import RunFolderWarning
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if issubclass(category, RunFolderWarning):
+            sys.stderr.write(f"mjx-robust: warning: {_one_line(message)}\n")
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    return show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     xla_cpu.apply()  # CPU work-arounds, before JAX starts its backend (see mjx_robust/xla_cpu.py)
+    _ascii_safe_output()
     parser = build_parser()
     args = parser.parse_args(argv)
+    with warnings.catch_warnings():  # restores the filters and showwarning afterwards
+        warnings.showwarning = _one_line_warnings(warnings.showwarning)
+        return _main(args)
+
+
+def _main(args) -> int:
+    from mjx_robust.runfolder import RunFolderWarning
+
+    warnings.simplefilter("always", RunFolderWarning)
     try:
         if getattr(args, "imports", None) is not None or "MJX_ROBUST_IMPORT" in os.environ:
             scenarios.import_plugins(args.imports or [])
         _maybe_distributed(args)
+        if args.command in _COMPUTES:
+            _check_backend()
         return int(args.func(args) or 0)
     except MjxRobustError as exc:
         sys.stderr.write(f"mjx-robust: error: {_one_line(exc)}\n")

@@ -191,11 +191,12 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
     pending = list(todo)
     running: list[tuple[subprocess.Popen, Path]] = []
     failed = []
-    # the runs are in their own sessions (a terminal's Ctrl-C reaches them once, through us): SIGTERM
-    # to the matrix is passed on to them too, and the matrix waits for them, so none is left running
-    previous_term = None
+    # the runs are in their own sessions (a terminal's Ctrl-C reaches them once, through us; a closed
+    # terminal's SIGHUP not at all): SIGTERM or SIGHUP to the matrix stops them with Ctrl-C (they
+    # checkpoint and exit), and the matrix waits for them, so none is left running
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        previous_term = signal.signal(signal.SIGTERM, _raise_terminated)
+        previous = {sig: signal.signal(sig, _raise_terminated) for sig in _STOP_SIGNALS}
     try:
         while pending or running:
             while pending and len(running) < jobs and (t_end is None or time.monotonic() < t_end):
@@ -232,26 +233,36 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
             if t_end is not None and time.monotonic() >= t_end and not running:
                 break
     except KeyboardInterrupt:
-        for proc, _ in running:
-            os.killpg(proc.pid, signal.SIGINT)
+        _stop(running, signal.SIGINT)  # passed on, and waited for: no run outlives the matrix
         raise
-    except _Terminated:
-        log(f"terminated: stopping {len(running)} runs (they resume from their checkpoints)")
-        _stop(running, signal.SIGTERM)
-        raise SystemExit(128 + signal.SIGTERM) from None
+    except _Terminated as exc:
+        for sig in previous:  # a second signal (a hang-up is often repeated) must not cut the stopping short
+            signal.signal(sig, signal.SIG_IGN)
+        with contextlib.suppress(OSError):  # after a hang-up the terminal may be gone
+            log(f"{signal.Signals(exc.signum).name}: stopping {len(running)} runs (they resume from their checkpoints)")
+        _stop(running, signal.SIGINT)
+        raise SystemExit(128 + exc.signum) from None
     finally:
-        if previous_term is not None:
-            signal.signal(signal.SIGTERM, previous_term)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if failed:
         raise RunDirError(f"{len(failed)} runs failed; see their logs: {', '.join(str(f.parent / (f.name + '.log')) for f in failed)}")
 
 
+#: signals that stop a matrix's runs before the matrix ends (SIGHUP: a closed terminal or ssh session)
+_STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
 class _Terminated(BaseException):
-    """SIGTERM arrived while the matrix's runs were going."""
+    """SIGTERM or SIGHUP arrived while the matrix's runs were going."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
 
 
 def _raise_terminated(signum, frame):
-    raise _Terminated
+    raise _Terminated(signum)
 
 
 def _stop(running, sig, timeout: float = 30.0) -> None:
@@ -330,10 +341,7 @@ def _finished_folders(paths: Iterable[str | os.PathLike]) -> list[Path]:
         p = Path(p)
         if not p.exists():
             raise RunDirError(f"{p} does not exist")
-        if RunFolder(p).is_finished():
-            out.append(p)
-        else:
-            out.extend(sorted(d for d in p.rglob("*") if d.is_dir() and not d.is_symlink() and RunFolder(d).is_finished()))
+        out.extend(io.finished_folders(p))  # at most MAX_FOLDER_DEPTH deep, links not followed
     return out
 
 
@@ -437,7 +445,7 @@ def check_figure_path(path: str | os.PathLike, what: str = "--out") -> Path:
         raise ConfigError(
             f"{what} {path}: unknown figure format {('.' + suffix) if suffix else '(no suffix)'}; use one of {', '.join('.' + f for f in sorted(formats))}"
         )
-    return Path(path)
+    return io.check_user_output(path, what)  # never a link, a device or a run folder's own file
 
 
 def aggregate(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
@@ -732,13 +740,20 @@ def _panels(n: int):
 
 
 def _save(fig, out: str | os.PathLike) -> Path:
+    """Draw ``fig`` in memory, then write it like every run file (atomically: a full disk leaves
+    no partial figure, and an older figure at ``out`` stays)."""
+    from io import BytesIO
+
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    buf = BytesIO()
+    try:
+        fig.tight_layout()
+        fig.savefig(buf, format=out.suffix.lstrip(".").lower() or None, dpi=110)
+    finally:
+        plt.close(fig)
+    io.atomic_write_bytes(out, buf.getvalue(), links=False)
     return out
 
 

@@ -22,7 +22,10 @@ never a torn one; a file is only ever replaced if it is a regular file or a link
 or a folder in its place is refused), and only regular files are read (a FIFO would block). A
 writer holds the folder's lock (:meth:`RunFolder.lock`, ``fcntl.flock`` on ``.lock``, released when
 the process ends however it ends); a second writer is refused with the holder's pid. An ``.npz``
-whose members would inflate past :data:`MAX_NPZ_BYTES` is refused before it is inflated. The
+whose members would inflate past :data:`MAX_NPZ_BYTES` is refused before it is inflated, a JSON file
+larger than :data:`MAX_JSON_BYTES` before it is read, one nested deeper than :data:`MAX_JSON_DEPTH`
+before it is parsed, and a round log longer than its rounds can be before it is read (every limit
+is in the section "Limits" below, the one place that states them). The
 per-round checkpoint and round log are fsynced at most once a
 second and after the last round: a killed process loses no finished round, a power
 loss at most the last second of them); a temporary left by a kill is removed by the next command that
@@ -45,6 +48,7 @@ import io
 import json
 import math
 import os
+import re
 import signal
 import stat
 import tempfile
@@ -58,11 +62,12 @@ from typing import Any
 import jax
 import numpy as np
 
-from mjx_robust.errors import RunDirError
+from mjx_robust.errors import ConfigError, RunDirError
 from mjx_robust.jsonio import to_json
 
 __all__ = [
     "RunFolder",
+    "RunFolderWarning",
     "atomic_write_bytes",
     "write_json",
     "read_json",
@@ -80,15 +85,118 @@ __all__ = [
     "file_mode",
     "fsync_dir",
     "check_output_path",
+    "check_user_output",
+    "finished_folders",
+    "check_size",
+    "check_run_sizes",
+    "LIMITS",
+    "HARD_LIMITS",
     "MAX_NPZ_BYTES",
+    "MAX_JSON_BYTES",
+    "MAX_JSON_DEPTH",
+    "MAX_ROUND_LINE_BYTES",
+    "MAX_FOLDER_DEPTH",
     "LOCK_FILE",
 ]
+
+
+class RunFolderWarning(UserWarning):
+    """Something a user should know about a run folder that does not stop the command (e.g. a run
+    resumed on another number of devices); ``mjx-robust`` prints it as one line."""
+
 
 #: the lock a writer holds (see :meth:`RunFolder.lock`)
 LOCK_FILE = ".lock"
 
+# -- limits: every size and depth limit of a run and of its files, in one place (README, "Run folders") --
+#: the sizes a run may ask for, checked before anything is allocated or written; the soft ones are
+#: lifted by ``MJX_ROBUST_NO_SIZE_LIMITS=1``, the hard ones (:data:`HARD_LIMITS`) are what the code can count
+LIMITS = {
+    "rounds": 10_000_000,
+    "n_designs": 1_000_000,
+    "n_failures": 1_000_000,
+    "n_designs * n_failures": 100_000_000,  # the failure chains are scored against every design
+    "test_samples": 10_000_000,
+    "stress_samples": 100_000_000,  # the stress test keeps about 65 bytes of host memory per sample
+    "stress_batch": 10_000_000,  # one batch of samples is on the device at once
+    "budget": 1_000_000_000,
+    "batch": 10_000_000,  # estimate --set batch= (mc, is): one batch of samples on the device at once
+    "keep": 1_000_000,  # estimate --set keep= (mc, is): failure samples kept, each a point of y
+    "particles": 10_000_000,  # estimate --set particles= (smc, subset): each a point of y, moved every level
+}
+#: what the code can count (int32 counters and sizes, uint32 sample indices), whatever the machine
+HARD_LIMITS = {
+    "stress_samples": 2**32 - 1,
+    "stress_batch": 2**31 - 1,
+    "budget": 2**31 - 1,
+    "batch": 2**31 - 1,
+    "keep": 2**31 - 1,
+    "particles": 2**31 - 1,
+}
+_SPREAD = "spread the chains over devices (--devices) or processes (README, several processes)"
+_HOW_BIGGER = {
+    "rounds": "continue in a new run from this one's results instead",
+    "n_designs": _SPREAD,
+    "n_failures": _SPREAD,
+    "n_designs * n_failures": _SPREAD,
+    "test_samples": "estimate the failure rate afterwards with mjx-robust stress-test or estimate",
+    "stress_samples": "run several stress tests (each holds its samples' costs in memory)",
+    "stress_batch": "a smaller --batch costs no accuracy",
+    "budget": "run several estimates with different --seed",
+    "batch": "a smaller batch costs no accuracy",
+    "keep": "the estimate itself uses every sample; keep only sets how many failures are stored for the modes",
+    "particles": "more levels (a larger --budget) with fewer particles reach the same probabilities",
+}
+
 #: the most bytes an ``.npz`` may inflate to (all members together; ``MJX_ROBUST_MAX_NPZ_BYTES`` raises it)
 MAX_NPZ_BYTES = 1 << 29
+#: the most bytes a JSON file of a run may have (``summary.json`` of 10^6 failure chains is about
+#: 25 MB; ``MJX_ROBUST_MAX_JSON_BYTES`` raises it); checked from its size before it is read
+MAX_JSON_BYTES = 1 << 27
+#: the deepest nesting a JSON file of a run may have (the files written here nest at most 5 deep);
+#: checked before it is parsed (Python's parser and everything after it recurse per level)
+MAX_JSON_DEPTH = 64
+#: the longest line of ``rounds.jsonl`` (a round's history row is about 1 KB); a log of N rounds
+#: may hold N + 2 lines (a torn and an extra one after a kill), so it is refused unread if larger
+MAX_ROUND_LINE_BYTES = 1 << 16
+#: how deep ``report`` and ``plot`` search a folder for run folders (a matrix is 2 deep)
+MAX_FOLDER_DEPTH = 32
+
+
+def check_size(name: str, value: int) -> int:
+    """``value`` within :data:`LIMITS` (soft: ``MJX_ROBUST_NO_SIZE_LIMITS=1`` lifts it) and
+    :data:`HARD_LIMITS`, else a ConfigError that names the limit and how to go bigger."""
+    hard = HARD_LIMITS.get(name)
+    if hard is not None and value > hard:
+        raise ConfigError(f"{name}={value} is more than this version can count ({hard}); {_HOW_BIGGER[name]}")
+    soft = LIMITS[name]
+    if value > soft and os.environ.get("MJX_ROBUST_NO_SIZE_LIMITS", "") not in ("1", "true", "yes"):
+        raise ConfigError(
+            f"{name}={value} is more than the limit of {soft} (README, run folders: size limits); {_HOW_BIGGER[name]}, "
+            "or lift the limit with MJX_ROBUST_NO_SIZE_LIMITS=1 if the machine has the memory"
+        )
+    return value
+
+
+def check_run_sizes(cfg: Any) -> None:
+    """A run configuration's sizes within :data:`LIMITS`, before anything is allocated or written."""
+    for name in ("rounds", "n_designs", "n_failures", "test_samples", "stress_samples", "stress_batch"):
+        check_size(name, int(getattr(cfg, name)))
+    check_size("n_designs * n_failures", int(cfg.n_designs) * int(cfg.n_failures))
+
+
+def _bytes_limit(variable: str, default: int) -> int:
+    """``default``, or the number of bytes environment variable ``variable`` gives."""
+    text = os.environ.get(variable, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(float(text))
+    except (ValueError, OverflowError):
+        raise RunDirError(f"{variable} must be a number of bytes; got {text!r}") from None
+    if value < 1:
+        raise RunDirError(f"{variable} must be >= 1; got {text!r}")
+    return value
 
 
 #: every file a run folder may hold (temporaries of these are cleaned up)
@@ -199,6 +307,50 @@ def check_output_path(path: str | os.PathLike, links: bool = True) -> Path:
     raise RunDirError(f"{path} is {_kind(mode)}, not a regular file: refusing to replace it (name a new or regular file)")
 
 
+#: files whose presence makes a folder a run folder (its own files are never an output's target)
+_RUN_MARKERS = ("run.json", "summary.json", "checkpoint.npz")
+
+
+def check_user_output(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` may receive a file a command writes for its user (``report --out``, ``sanity --json``,
+    ``plot --out``): absent or a regular file (never a link, a device or a FIFO:
+    :func:`check_output_path`), and not one of a run folder's own files (``RUN/summary.json``,
+    also through a linked folder or ``..``): that would replace the run's data by a report."""
+    path = check_output_path(path, links=False)
+    if path.name in KNOWN_FILES or _is_temporary(path.name):
+        folder = Path(os.path.realpath(path.parent))
+        if any(os.path.lexists(folder / marker) for marker in _RUN_MARKERS):
+            raise RunDirError(
+                f"{what} {path} is {path.name} of the run folder {folder}: refusing to write over a run's own file "
+                "(nothing was written; name a file outside the run folder)"
+            )
+    return path
+
+
+def finished_folders(root: str | os.PathLike) -> list[Path]:
+    """The finished run folders at or under ``root`` (searched without following links, at most
+    :data:`MAX_FOLDER_DEPTH` folders deep: deeper is a RunDirError, not a recursion), sorted."""
+    root = Path(root)
+    found: list[Path] = []
+    stack = [(root, 0)]
+    while stack:
+        folder, depth = stack.pop()
+        if RunFolder(folder).is_finished():
+            found.append(folder)
+        try:
+            with os.scandir(folder) as entries:
+                subfolders = [Path(e.path) for e in entries if e.is_dir(follow_symlinks=False)]
+        except OSError:  # unreadable: searched as far as it can be, as a glob would
+            continue
+        if subfolders and depth >= MAX_FOLDER_DEPTH:
+            raise RunDirError(
+                f"{root} holds folders more than {MAX_FOLDER_DEPTH} levels deep (e.g. {subfolders[0]}): "
+                "refusing to search further for run folders; name the run folders, or a folder nearer them"
+            )
+        stack.extend((sub, depth + 1) for sub in subfolders)
+    return sorted(found)
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, durable: bool = True, links: bool = True) -> None:
     """Write ``data`` to ``path`` atomically and, unless ``durable=False``, durably: the file and then
     its folder are fsynced (without, the rename still protects against a killed process, not a power loss).
@@ -260,11 +412,47 @@ def open_regular(path: str | os.PathLike):
     return os.fdopen(fd, "rb")
 
 
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
+
+
+def json_depth(raw: bytes) -> int:
+    """How deep the arrays and objects of JSON text ``raw`` nest (brackets inside strings do not
+    count), found without parsing it: a scan, not a recursion."""
+    bare = _JSON_STRING.sub(b'""', raw)
+    depth = deepest = 0
+    chunk = 1 << 22
+    for start in range(0, len(bare), chunk):
+        a = np.frombuffer(bare, np.uint8, count=min(chunk, len(bare) - start), offset=start)
+        steps = (a == ord("[")).astype(np.int64) + (a == ord("{")) - (a == ord("]")) - (a == ord("}"))
+        levels = np.cumsum(steps) + depth
+        deepest, depth = max(deepest, int(levels.max())), int(levels[-1])
+    return deepest
+
+
 def read_json(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON object in ``path``: a regular file of at most :func:`max_json_bytes` (checked from
+    its size before reading) nested at most :data:`MAX_JSON_DEPTH` deep (checked before parsing)."""
     path = Path(path)
+    limit = max_json_bytes()
+    too_big = (
+        f"more than the {limit} bytes a run's JSON file may have: refused unread (damaged?); "
+        "if the file is yours, raise the limit with MJX_ROBUST_MAX_JSON_BYTES"
+    )
     try:
         with open_regular(path) as fh:
-            data = json.load(fh)
+            size = os.fstat(fh.fileno()).st_size
+            if size > limit:
+                raise RunDirError(f"{path} is {size} bytes, {too_big}")
+            raw = fh.read(limit + 1)
+        if len(raw) > limit:  # it grew while being read
+            raise RunDirError(f"{path} is {too_big}")
+        depth = json_depth(raw)
+        if depth > MAX_JSON_DEPTH:
+            raise RunDirError(
+                f"{path} nests {depth} levels deep, more than the {MAX_JSON_DEPTH} a run's JSON file may: "
+                "refused before parsing (damaged, or not an mjx_robust file)"
+            )
+        data = json.loads(raw)
     except RunDirError:
         raise
     except OSError as exc:
@@ -285,16 +473,12 @@ def write_npz(path: str | os.PathLike, arrays: Mapping[str, Any], durable: bool 
 
 def max_npz_bytes() -> int:
     """The inflated size an ``.npz`` may have: :data:`MAX_NPZ_BYTES`, or ``MJX_ROBUST_MAX_NPZ_BYTES``."""
-    text = os.environ.get("MJX_ROBUST_MAX_NPZ_BYTES", "").strip()
-    if not text:
-        return MAX_NPZ_BYTES
-    try:
-        value = int(float(text))
-    except (ValueError, OverflowError):
-        raise RunDirError(f"MJX_ROBUST_MAX_NPZ_BYTES must be a number of bytes; got {text!r}") from None
-    if value < 1:
-        raise RunDirError(f"MJX_ROBUST_MAX_NPZ_BYTES must be >= 1; got {text!r}")
-    return value
+    return _bytes_limit("MJX_ROBUST_MAX_NPZ_BYTES", MAX_NPZ_BYTES)
+
+
+def max_json_bytes() -> int:
+    """The size a JSON file may have: :data:`MAX_JSON_BYTES`, or ``MJX_ROBUST_MAX_JSON_BYTES``."""
+    return _bytes_limit("MJX_ROBUST_MAX_JSON_BYTES", MAX_JSON_BYTES)
 
 
 def _check_npz_size(fh, path: Path, limit: int) -> None:
@@ -597,9 +781,18 @@ class RunFolder:
         """The first ``need`` rows of the round log (a torn last line after a kill is ignored)."""
         if need == 0:
             return []
+        # a log of `need` rounds holds `need` lines, and after a kill at most a torn and an extra one
+        most = (need + 2) * MAX_ROUND_LINE_BYTES
+        restart = f"remove {self.checkpoint} and {self.rounds.name} to restart the run from round 0"
         try:
             with open_regular(self.rounds) as fh:
-                raw = fh.read()
+                size = os.fstat(fh.fileno()).st_size
+                if size > most:
+                    raise RunDirError(
+                        f"{self.rounds} is {size} bytes, more than a log of {need} rounds can be "
+                        f"(at most {most}: {MAX_ROUND_LINE_BYTES} bytes a line): refused unread (damaged?); {restart}"
+                    )
+                lines = [fh.readline(MAX_ROUND_LINE_BYTES + 1) for _ in range(need)]
         except RunDirError as exc:
             if self.rounds.exists() or self.rounds.is_symlink():
                 raise
@@ -610,8 +803,8 @@ class RunFolder:
         except OSError as exc:
             raise RunDirError(f"{self.rounds} is not readable ({_why(exc)})") from exc
         rows: list[dict[str, float]] = []
-        for line in raw.split(b"\n"):
-            if len(rows) == need:
+        for line in lines:
+            if len(line) > MAX_ROUND_LINE_BYTES:
                 break
             try:
                 entry = json.loads(line.decode())

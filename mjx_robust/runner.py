@@ -16,6 +16,7 @@ import os
 import platform
 import secrets
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -35,7 +36,7 @@ from mjx_robust.estimate.model import option_kind
 from mjx_robust.modes import find_modes, map_in_batches, signature_key
 from mjx_robust.priors import missing_standard_map
 from mjx_robust.recording import recording
-from mjx_robust.runfolder import Artifacts, RunFolder
+from mjx_robust.runfolder import Artifacts, RunFolder, check_run_sizes, check_size
 from mjx_robust.scenarios import Scenario, import_plugins, load, names
 from mjx_robust.stress import stress_costs, stress_test
 
@@ -101,52 +102,6 @@ def _request(scenario_name: str, method: str | None, seed: int, overrides: Mappi
     return {"scenario": scenario_name, "method": method, "seed": int(seed), "overrides": {k: str(v) for k, v in overrides.items()}}
 
 
-#: size limits checked before anything is allocated (README, "Run folders"); the soft ones are
-#: lifted by MJX_ROBUST_NO_SIZE_LIMITS=1, the hard ones are what the code can count
-LIMITS = {
-    "rounds": 10_000_000,
-    "n_designs": 1_000_000,
-    "n_failures": 1_000_000,
-    "n_designs * n_failures": 100_000_000,  # the failure chains are scored against every design
-    "test_samples": 10_000_000,
-    "stress_samples": 100_000_000,  # the stress test keeps about 65 bytes of host memory per sample
-    "stress_batch": 10_000_000,  # one batch of samples is on the device at once
-    "budget": 1_000_000_000,
-}
-HARD_LIMITS = {"stress_samples": 2**32 - 1, "stress_batch": 2**31 - 1, "budget": 2**31 - 1}  # uint32 sample indices, int32 counters
-_HOW_BIGGER = {
-    "rounds": "continue in a new run from this one's results instead",
-    "n_designs": "spread the chains over devices (--devices) or processes (README, several processes)",
-    "n_failures": "spread the chains over devices (--devices) or processes (README, several processes)",
-    "n_designs * n_failures": "spread the chains over devices (--devices) or processes (README, several processes)",
-    "test_samples": "estimate the failure rate afterwards with mjx-robust stress-test or estimate",
-    "stress_samples": "run several stress tests (each holds its samples' costs in memory)",
-    "stress_batch": "a smaller --batch costs no accuracy",
-    "budget": "run several estimates with different --seed",
-}
-
-
-def check_size(name: str, value: int) -> int:
-    """``value`` within :data:`LIMITS` (soft: MJX_ROBUST_NO_SIZE_LIMITS=1 lifts it) and :data:`HARD_LIMITS`, else a ConfigError."""
-    hard = HARD_LIMITS.get(name)
-    if hard is not None and value > hard:
-        raise ConfigError(f"{name}={value} is more than this version can count ({hard}); {_HOW_BIGGER[name]}")
-    soft = LIMITS[name]
-    if value > soft and os.environ.get("MJX_ROBUST_NO_SIZE_LIMITS", "") not in ("1", "true", "yes"):
-        raise ConfigError(
-            f"{name}={value} is more than the limit of {soft} (README, run folders: size limits); {_HOW_BIGGER[name]}, "
-            "or lift the limit with MJX_ROBUST_NO_SIZE_LIMITS=1 if the machine has the memory"
-        )
-    return value
-
-
-def check_run_sizes(cfg) -> None:
-    """A run's sizes within :data:`LIMITS`, before anything is allocated or written."""
-    for name in ("rounds", "n_designs", "n_failures", "test_samples", "stress_samples", "stress_batch"):
-        check_size(name, int(getattr(cfg, name)))
-    check_size("n_designs * n_failures", int(cfg.n_designs) * int(cfg.n_failures))
-
-
 def run_identity(scenario: Scenario, seed: int) -> str:
     """What a checkpoint must belong to: canonical JSON of the scenario, seed, configuration and
     parameters (floats exactly: NaN, Infinity and -Infinity are told apart). ``rounds`` is left out
@@ -154,10 +109,16 @@ def run_identity(scenario: Scenario, seed: int) -> str:
     run can be lengthened or shortened on resume."""
 
     config = scenario.config.to_dict()
-    if not config.get("tempering") and not config.get("quench_rounds"):
+    if _rounds_free(config):
         config.pop("rounds", None)
     body = {"scenario": scenario.name, "seed": int(seed), "config": config, "params": scenario.params_dict()}
     return json.dumps(body, sort_keys=True, allow_nan=True, default=str)
+
+
+def _rounds_free(config: Mapping[str, Any]) -> bool:
+    """Whether the rounds before the last do not depend on ``rounds`` (no tempering, no quench
+    rounds): such an unfinished run may be lengthened or shortened on resume."""
+    return not config.get("tempering") and not config.get("quench_rounds")
 
 
 def _plain(value: Any) -> Any:
@@ -166,10 +127,12 @@ def _plain(value: Any) -> Any:
     return json.loads(json.dumps(io.jsonable(value)))
 
 
-def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenario: Scenario, seed: int) -> None:
+def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenario: Scenario, seed: int, unfinished: bool = False) -> None:
     """Refuse to resume or report a stored run that is not the one asked for: scenario, seed and the
     full configuration and parameters are compared (not the command line: ``--method mala`` and the
-    scenario's default mala are the same run)."""
+    scenario's default mala are the same run). An ``unfinished`` run without tempering or quench
+    rounds may be resumed with other ``rounds`` (:func:`_rounds_free`; the checkpoint's identity
+    leaves them out too); a finished one is the run of its own rounds."""
     for key in ("scenario", "seed", "config", "params"):
         if key not in stored:
             raise RunDirError(f"cannot resume {folder}: {where.name} lacks {key!r} (damaged, or not an mjx_robust run)")
@@ -182,6 +145,8 @@ def _check_same_run(stored: Mapping[str, Any], where: Path, folder: Path, scenar
         if not isinstance(was, Mapping):
             raise RunDirError(f"cannot resume {folder}: {where.name}: {part} is not a JSON object")
         for name in sorted(set(was) | set(now)):
+            if part == "config" and name == "rounds" and unfinished and _rounds_free(was) and _rounds_free(now):
+                continue
             if was.get(name, "(absent)") != now.get(name, "(absent)"):
                 raise RunDirError(
                     f"cannot resume {folder}: it was started with {name}={was.get(name, '(absent)')!r}, not {now.get(name, '(absent)')!r}"
@@ -223,7 +188,7 @@ def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool
         stored = io.read_json(folder.request)
         if not resume:
             raise RunDirError(f"{path} holds an unfinished run; pass --resume to continue it, or choose another --out")
-        _check_same_run(stored, folder.request, path, scenario, seed)
+        _check_same_run(stored, folder.request, path, scenario, seed, unfinished=True)
         if not folder.checkpoint.exists() and (folder.populations.exists() or folder.history.exists()):
             raise RunDirError(
                 f"{path} holds results (populations.npz / history.npz) but neither summary.json nor checkpoint.npz: "
@@ -376,6 +341,7 @@ def run_scenario(
     finished = _check_folder(folder, scenario, seed, resume)
     if finished is not None:
         return io.jsonable(finished)
+    request["device_counts"] = [engine.device_count]  # run.json: the device counts the run's rounds ran on
 
     sharding.barrier("mjx_robust:run-folder-checked")  # every process has checked the folder before process 0 writes
     with folder.lock("mjx-robust run") if sharding.is_writer() else contextlib.nullcontext():
@@ -384,9 +350,31 @@ def run_scenario(
             if finished is not None:
                 return io.jsonable(finished)
             folder.prepare()  # checks it is writable, removes temporaries of a killed run
-            if not folder.request.exists() or not _holds_rounds(folder):
-                io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
+            if folder.request.exists() and _holds_rounds(folder):
+                request = _resumed_request(folder, request)
+            io.write_json(folder.request, {**request, "config": cfg.to_dict(), "params": scenario.params_dict()})
         return _run_and_write(scenario, engine, folder, key, seed, request, record, on_round)
+
+
+def _resumed_request(folder: RunFolder, request: dict[str, Any]) -> dict[str, Any]:
+    """The request of a run resumed in ``folder`` (its ``run.json`` already checked to be this run's):
+    the device counts it ran on so far, with this process's when it differs (said in one warning:
+    the result is then no longer bit-identical to an uninterrupted run's)."""
+    stored = io.read_json(folder.request)
+    counts = stored.get("device_counts")
+    counts = [int(c) for c in counts if isinstance(c, int) and not isinstance(c, bool)] if isinstance(counts, list) else []
+    now = request["device_counts"][-1]
+    if counts and counts[-1] != now and folder.checkpoint.exists():
+        warnings.warn(
+            f"{folder.path} ran on {counts[-1]} device(s) and resumes on {now}: its result will equal an uninterrupted run's "
+            f"to float tolerance (a different reduction order), not bit for bit; resume on {counts[-1]} device(s) "
+            "(--devices, XLA_FLAGS) for a bit-identical result",
+            io.RunFolderWarning,
+            stacklevel=3,
+        )
+    if counts and counts[-1] == now:
+        return {**request, "device_counts": counts}
+    return {**request, "device_counts": [*counts, now]}
 
 
 def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, seed: int, request, record: bool, on_round):
@@ -450,7 +438,7 @@ def _run_and_write(scenario: Scenario, engine: Engine, folder: RunFolder, key, s
         "dims": dict(zip(("design", "failure"), problem.dims())),
         "failure_level": problem.failure_level,
         "failure": scenario.spec.failure,
-        "device": {**device_info(), "devices_used": engine.device_count},
+        "device": {**device_info(), "devices_used": engine.device_count, "device_counts": request.get("device_counts")},
         "versions": versions(),
         "wall_time_s": earlier + time.perf_counter() - t_start,
         "main_wall_time_s": main_wall,
@@ -748,6 +736,9 @@ def estimate_run(
     if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget <= 0:
         raise ConfigError(f"--budget must be a positive number of simulator calls; got {budget!r}")
     check_size("budget", int(budget))
+    for name, value in parse_estimate_options(options or {}).items():  # sizes the estimator allocates
+        if name in ("batch", "keep", "particles") and isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            check_size(name, int(value))
     unfinished = RunFolder(path)
     if unfinished.path.is_dir() and not unfinished.is_finished():
         hint = " (it holds an unfinished run: finish it with mjx-robust run --resume)" if unfinished.request.exists() else ""
@@ -858,6 +849,8 @@ def _estimate_run(
             (folder.path / ESTIMATE_SAMPLES).unlink()  # an earlier estimate's samples would not match this one
         if record and reps is not None:
             report["modes_recording"] = str(_write_modes_recording(folder, scenario, artifacts, reps[1], reps[0]).name)
+        elif (folder.path / MODES_RECORDING).exists() or (folder.path / MODES_RECORDING).is_symlink():
+            (folder.path / MODES_RECORDING).unlink()  # an earlier estimate's modes: this one has none (or no recording)
         io.write_json(folder.estimate, report)
     return io.jsonable(report)
 

@@ -404,7 +404,9 @@ def test_d8_matrix_refuses_a_repeated_seed_or_method(tmp_path):
     assert not (tmp_path / "W").exists()
 
 
-def test_d9_sigterm_to_a_matrix_stops_its_runs(tmp_path):
+def signal_matrix(tmp_path: Path, sig: int) -> tuple[int, list[Path], str]:
+    """``matrix --jobs 2`` of two long runs, sent ``sig`` once both have checkpointed a round; returns
+    the matrix's exit code, the run folders and its stderr, after checking that no run outlived it."""
     runs = tmp_path / "W"
     cmd = [sys.executable, "-m", "mjx_robust.cli", "matrix", "toy-gaussian", "--methods", "mala", "--seeds", "0,1", "--runs", str(runs)]
     cmd += ["--jobs", "2", "--stress-samples", "0", *tiny("rounds=100000")[4:]]
@@ -415,18 +417,42 @@ def test_d9_sigterm_to_a_matrix_stops_its_runs(tmp_path):
         while not all((f / "checkpoint.npz").exists() for f in folders):
             assert time.monotonic() < deadline and matrix.poll() is None, "the runs did not start"
             time.sleep(0.2)
-        matrix.send_signal(signal.SIGTERM)
+        matrix.send_signal(sig)
         _, err = matrix.communicate(timeout=120)
     finally:
         if matrix.poll() is None:
             matrix.kill()
-    assert matrix.returncode == 128 + signal.SIGTERM, err
     pids = [int(line.split("(pid ")[1].split(")")[0]) for line in err.splitlines() if "(pid " in line]
-    assert len(pids) == 2
+    assert len(pids) == 2, err
     for pid in pids:  # no orphan: each run has ended (a zombie is reaped by init, so ask /proc)
         assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower(), pid
     assert all(not (f / io.LOCK_FILE).exists() or _unlocked(f) for f in folders)
-    ROWS.append({"row": "D9", "case": "SIGTERM to matrix --jobs 2", "outcome": f"exit {matrix.returncode}; both runs stopped, resumable"})
+    stamps = {p: p.stat().st_mtime_ns for f in folders for p in f.iterdir()}
+    time.sleep(1.0)  # nothing writes into the folders after the matrix has ended
+    assert {p: p.stat().st_mtime_ns for f in folders for p in f.iterdir()} == stamps
+    for f in folders:  # each run was stopped with Ctrl-C (it checkpointed and said so), not killed
+        log = (f.parent / f"{f.name}.log").read_text()
+        assert "interrupted; finished rounds are checkpointed" in log, log[-2000:]
+        assert (f / "checkpoint.npz").exists() and not (f / "summary.json").exists()
+    return matrix.returncode, folders, err
+
+
+def test_d9_sigterm_to_a_matrix_stops_its_runs(tmp_path):
+    rc, _, err = signal_matrix(tmp_path, signal.SIGTERM)
+    assert rc == 128 + signal.SIGTERM, err
+    ROWS.append({"row": "D9", "case": "SIGTERM to matrix --jobs 2", "outcome": f"exit {rc}; both runs stopped, resumable"})
+
+
+def test_h2_sighup_to_a_matrix_stops_its_runs_before_it_exits(tmp_path):
+    rc, _, err = signal_matrix(tmp_path, signal.SIGHUP)  # a closed terminal or ssh session
+    assert rc == 128 + signal.SIGHUP, err
+    ROWS.append(
+        {
+            "row": "H2",
+            "case": "SIGHUP to matrix --jobs 2 (a closed terminal)",
+            "outcome": f"exit {rc}; both runs stopped with Ctrl-C (checkpointed, resumable), none left running",
+        }
+    )
 
 
 def test_d6_d9_every_writer_takes_the_lock(finished_run, interrupted_run, tmp_path):
@@ -783,6 +809,280 @@ def test_d27_values_with_a_surprising_meaning_are_refused(finished_run, tmp_path
             needle,
             out,
         )
+
+
+# -- round two: outputs onto run files, orphans, documented resumes, deep and huge files -------------
+def test_h1_an_output_never_replaces_a_run_folders_own_file(finished_run, interrupted_run, tmp_path):
+    out, part = shutil.copytree(finished_run, tmp_path / "h1"), shutil.copytree(interrupted_run, tmp_path / "h1p")
+    before, before_part = snapshot(out), snapshot(part)
+    (tmp_path / "link").symlink_to(out)
+    cases = [
+        ("report RUN --out RUN/summary.json", ["report", str(out), "--out", str(out / "summary.json")]),
+        ("report RUN --out LINK/history.npz (LINK -> RUN)", ["report", str(out), "--out", str(tmp_path / "link" / "history.npz")]),
+        ("report RUN --out PART/checkpoint.npz (an unfinished run)", ["report", str(out), "--out", str(part / "checkpoint.npz")]),
+        ("sanity --json RUN/populations.npz", ["sanity", "toy-gaussian", "--samples", "10", "--json", str(out / "populations.npz")]),
+        ("sanity --json PART/run.json", ["sanity", "toy-gaussian", "--samples", "10", "--json", str(part / "run.json")]),
+    ]
+    for case, argv in cases:
+        refused("H1", case, argv, "refusing to write over a run's own file", tmp_path)
+    assert snapshot(out) == before and snapshot(part) == before_part  # nothing lost, nothing added
+    works("H1", "report RUN --out RUN/REPORT.md (not a run file)", ["report", str(out), "--out", str(out / "REPORT.md")])
+    assert (out / "REPORT.md").read_text().startswith("#")
+
+
+def test_h3_an_unfinished_run_without_tempering_resumes_with_more_rounds(finished_run, tmp_path):
+    out = tmp_path / "h3"
+    interrupt_after(out, 2)  # 4 rounds asked, 2 done
+    works(
+        "H3",
+        "interrupted at round 2 of 4; run --set rounds=6 --resume",
+        ["run", *tiny("rounds=6"), "--out", str(out), "--resume", "--no-record"],
+    )
+    assert io.read_json(out / "run.json")["config"]["rounds"] == 6 and io.read_json(out / "summary.json")["resumed_at_round"] == 2
+    fresh = tmp_path / "fresh"
+    assert main(["run", *tiny("rounds=6"), "--out", str(fresh), "--no-record"]) == 0
+    a, b = io.read_npz(out / "populations.npz"), io.read_npz(fresh / "populations.npz")
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)  # bit for bit the uninterrupted 6-round run
+    # what stays refused: a finished run is the run of its own rounds; with tempering the schedule depends on them
+    done = shutil.copytree(finished_run, tmp_path / "h3done")
+    refused(
+        "H3",
+        "a finished 4-round run; --set rounds=6 --resume",
+        ["run", *tiny("rounds=6"), "--out", str(done), "--resume"],
+        "rounds=4, not 6",
+        done,
+    )
+    tempered = tmp_path / "h3t"
+    interrupt_after(tempered, 2, "tempering=3")
+    argv = ["run", *tiny("rounds=6", "tempering=3"), "--out", str(tempered), "--resume"]
+    refused("H3", "the same with tempering=3", argv, "rounds=4, not 6", tempered)
+
+
+def test_h4_a_full_disk_while_plotting_leaves_no_partial_figure(finished_run, tmp_path):
+    old = tmp_path / "p2.png"
+    works(
+        "H4",
+        "plot --out p2.png --histograms h2.png",
+        ["plot", str(finished_run), "--out", str(old), "--histograms", str(tmp_path / "h2.png")],
+    )
+    good = old.read_bytes()
+    assert len(good) > 8 * 1024
+    for target, hist in ((old, tmp_path / "h2.png"), (tmp_path / "p3.png", tmp_path / "h3.png")):
+        with file_size_limit(4):
+            rc, _, err = call(["plot", str(finished_run), "--out", str(target), "--histograms", str(hist)])
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert rc == 2 and len(lines) == 1 and "File too large" in lines[0] and "Traceback" not in err, err
+        ROWS.append(
+            {
+                "row": "H4",
+                "case": f"(ulimit -f 4; plot --out {target.name})",
+                "outcome": "exit 2: " + lines[0][19:].replace(str(tmp_path), "DIR"),
+            }
+        )
+    assert old.read_bytes() == good  # the older figure stays
+    assert not (tmp_path / "p3.png").exists() and not (tmp_path / "h3.png").exists() and not list(tmp_path.glob("*.tmp"))
+
+
+def test_h5_a_folder_tree_deeper_than_the_limit_is_one_line(finished_run, tmp_path):
+    deep = tmp_path / "deep"
+    chain = [deep / "a"]
+    for _ in range(999):  # one at a time: os.makedirs (and shutil.rmtree) recurse per level
+        chain.append(chain[-1] / "a")
+    deep.mkdir()
+    try:
+        for level in chain:
+            level.mkdir()
+        for cmd in (["report", str(deep), "--out", str(tmp_path / "r.md")], ["plot", str(deep), "--out", str(tmp_path / "p.png")]):
+            refused("H5", f"{cmd[0]} over a folder tree 1,000 deep", cmd, f"more than {io.MAX_FOLDER_DEPTH} levels deep", tmp_path)
+    finally:  # removed here, deepest first: pytest's clean-up of old temporary folders would recurse
+        for level in reversed(chain):
+            with contextlib.suppress(FileNotFoundError):
+                level.rmdir()
+    assert not (tmp_path / "r.md").exists() and not (tmp_path / "p.png").exists()
+    nested = tmp_path / "nested"  # within the limit a run is found wherever it is
+    shutil.copytree(finished_run, nested.joinpath(*["b"] * 6, "run"))
+    works("H5", "report over a tree with a run 7 deep", ["report", str(nested), "--out", str(tmp_path / "n.md")], "ok, the run found")
+    assert "mala" in (tmp_path / "n.md").read_text()
+
+
+def test_h6_json_nested_past_the_limit_is_refused_before_parsing(finished_run, interrupted_run, tmp_path):
+    deep = b"[" * 950 + b"0" + b"]" * 950
+    out = shutil.copytree(finished_run, tmp_path / "h6")
+    summary = (out / "summary.json").read_bytes()
+    (out / "summary.json").write_bytes(summary.replace(b'"status": "complete"', b'"status": ' + deep, 1))
+    needle = f"more than the {io.MAX_JSON_DEPTH}"
+    refused("H6", "summary.json nested 950 deep; run --resume", ["run", *TINY_RUN, "--out", str(out), "--resume"], needle, out)
+    refused("H6", "... report", ["report", str(out), "--out", str(tmp_path / "r.md")], needle, out)
+    refused("H6", "... stress-test", ["stress-test", str(out), "--samples", "16"], needle, out)
+    part = shutil.copytree(interrupted_run, tmp_path / "h6p")
+    request = (part / "run.json").read_bytes()
+    (part / "run.json").write_bytes(request.replace(b'"method":', b'"deep": ' + deep + b', "method":', 1))
+    before = snapshot(part)
+    refused("H6", "run.json nested 950 deep; run --resume", ["run", *TINY_RUN, "--out", str(part), "--resume"], needle, part)
+    assert snapshot(part) == before
+    assert io.json_depth(b'{"a": "[[[[", "b": [[1], {"c": "\\"]]"}]}') == 3  # brackets inside strings do not count
+
+
+def test_h7_huge_json_and_round_logs_are_refused_by_their_size_unread(finished_run, interrupted_run, tmp_path):
+    out = shutil.copytree(finished_run, tmp_path / "h7")
+    with open(out / "summary.json", "r+b") as fh:
+        fh.truncate(1 << 30)  # 1 GB, sparse: its text, then zeros
+    part = shutil.copytree(interrupted_run, tmp_path / "h7p")
+    with open(part / "rounds.jsonl", "r+b") as fh:
+        fh.truncate(12 << 30)  # 12 GB, sparse
+    before = {p.name: p.stat().st_size for p in part.iterdir()}  # (not read: 12 GB)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with no_hang(120):
+        refused("H7", "a 1 GB sparse summary.json; report", ["report", str(out), "--out", str(tmp_path / "r.md")], "refused unread", out)
+        refused("H7", "... stress-test", ["stress-test", str(out), "--samples", "16"], "MJX_ROBUST_MAX_JSON_BYTES", out)
+        refused(
+            "H7", "a 12 GB sparse rounds.jsonl; run --resume", ["run", *TINY_RUN, "--out", str(part), "--resume"], "refused unread", part
+        )
+    grown_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0
+    assert grown_kib < 200_000, f"max RSS grew by {grown_kib} KiB"
+    assert {p.name: p.stat().st_size for p in part.iterdir()} == before
+
+
+def test_h8_huge_estimator_sizes_are_refused_before_allocating(finished_run, tmp_path):
+    out = shutil.copytree(finished_run, tmp_path / "h8")
+    before = snapshot(out)
+    cases = [
+        ("mc", "1000000000", "batch=1000000000", "is more than the limit"),
+        ("is", "1000000000", "keep=1000000000", "is more than the limit"),
+        ("mc", "3000", "keep=100000000000000000000", "more than this version can count"),
+        ("smc", "1000000000", "particles=100000000", "is more than the limit"),
+        ("subset", "1000000000", "particles=3000000000", "more than this version can count"),
+    ]
+    for method, budget, option, needle in cases:
+        argv = ["estimate", str(out), "--method", method, "--budget", budget, "--set", option]
+        with no_hang(60):
+            refused("H8", f"estimate --method {method} --budget {budget} --set {option}", argv, needle, out)
+    assert snapshot(out) == before
+    # 46,341 particles (n * n past int32) within the limits: an estimate, not an OverflowError
+    argv = ["estimate", str(out), "--method", "smc", "--budget", "92682", "--set", "particles=46341", "--set", "moves=1", "--no-record"]
+    works("H8", "estimate --method smc --set particles=46341 --set moves=1 --budget 92682", argv)
+    assert io.read_json(out / "estimate.json")["options"]["particles"] == 46341
+
+
+def test_h9_huge_sizes_in_sanity_are_refused_before_allocating(tmp_path):
+    base = ["sanity", "toy-gaussian", "--samples", "10", "--json", str(tmp_path / "s.json")]
+    for extra, needle in (
+        (["--set", "rounds=1000000000"], "MJX_ROBUST_NO_SIZE_LIMITS=1"),
+        (["--set", "test_samples=2000000000"], "MJX_ROBUST_NO_SIZE_LIMITS=1"),
+        (["--set", "n_designs=1000000000"], "MJX_ROBUST_NO_SIZE_LIMITS=1"),
+        (["--samples", "1000000000000"], "more than this version can count"),
+    ):
+        with no_hang(60):
+            refused("H9", "sanity toy-gaussian " + " ".join(extra), [*base, *extra], needle)
+    assert not (tmp_path / "s.json").exists()
+
+
+def test_h10_a_jax_platform_this_machine_lacks_is_one_line(finished_run, tmp_path):
+    import importlib.util
+
+    has_cuda = any(importlib.util.find_spec(m) for m in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jaxlib.cuda"))
+    values = ["bogus"] if has_cuda else ["gpu", "cuda", "bogus"]
+    procs = {}
+    for value in values:  # a new run folder for each: nothing may be written
+        argv = ["run", *tiny("seed=0"), "--out", str(tmp_path / f"run-{value}")]
+        env = {**ENV, "JAX_PLATFORMS": value}
+        procs[value] = subprocess.Popen(
+            [sys.executable, "-m", "mjx_robust.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True
+        )
+    for value, proc in procs.items():
+        out, err = proc.communicate(timeout=180)
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert proc.returncode == 2 and len(lines) == 1 and "Traceback" not in err, (value, err[-3000:])
+        assert lines[0].startswith(f"mjx-robust: error: JAX_PLATFORMS={value}: ") and "JAX_PLATFORMS=cpu" in lines[0], lines[0]
+        if value in ("gpu", "cuda"):
+            assert "no GPU backend" in lines[0], lines[0]
+        assert not (tmp_path / f"run-{value}").exists()
+        ROWS.append({"row": "H10", "case": f"JAX_PLATFORMS={value} run ... (no GPU here)", "outcome": "exit 2: " + lines[0][19:]})
+
+
+def test_h11_output_that_cannot_encode_a_character_degrades_to_escapes(tmp_path):
+    out = tmp_path / "Läufe"
+    for argv, code, stream, escape in (
+        (["run", *tiny("seed=0"), "--out", str(out), "--no-record"], 0, "stdout", "\\xe4"),
+        (["stress-test", str(tmp_path / "Ümlaut-missing")], 2, "stderr", "\\xdc"),
+    ):
+        streams = {name: _io.TextIOWrapper(_io.BytesIO(), encoding="ascii") for name in ("stdout", "stderr")}  # as PYTHONIOENCODING=ascii
+        with contextlib.redirect_stdout(streams["stdout"]), contextlib.redirect_stderr(streams["stderr"]):
+            try:
+                rc = main(argv)
+            except BaseException as exc:  # noqa: BLE001 - a traceback is an outcome under test
+                rc = f"TRACEBACK {type(exc).__name__}: {exc}"
+        for wrapper in streams.values():
+            wrapper.flush()
+        text = {name: wrapper.buffer.getvalue().decode("ascii") for name, wrapper in streams.items()}
+        assert rc == code, (rc, text)
+        lines = [line for line in text[stream].splitlines() if line.strip()]
+        assert len(lines) == 1 and escape in lines[0], text
+        ROWS.append(
+            {
+                "row": "H11",
+                "case": f"ASCII-only stdout and stderr; {argv[0]} of a non-ASCII folder name",
+                "outcome": f"exit {rc}: {lines[0].replace(str(tmp_path), 'DIR')}",
+            }
+        )
+    assert (out / "summary.json").exists()
+
+
+def test_h12_an_estimate_without_modes_removes_the_earlier_modes_recording(finished_run, tmp_path):
+    out = shutil.copytree(finished_run, tmp_path / "h12")
+    works("H12", "estimate --method mc --budget 3000 (draws failures)", ["estimate", str(out), "--method", "mc", "--budget", "3000"])
+    assert (out / "modes.rrd").exists() and io.read_json(out / "estimate.json")["modes_recording"] == "modes.rrd"
+    # one simulator call draws no failure with probability 1 - P(failure) (about 0.98 here): the first seed of a few that does
+    for seed in range(8):
+        argv = ["estimate", str(out), "--method", "mc", "--budget", "1", "--seed", str(seed)]
+        works("H12", f"then estimate --method mc --budget 1 --seed {seed}", argv)
+        est = io.read_json(out / "estimate.json")
+        if est["n_failures"] == 0 and est["diagnostics"]["failures"] == 0 and "predicted_modes" not in est:
+            break
+    else:
+        pytest.fail("no seed drew no failure")
+    assert not (out / "modes.rrd").exists() and "modes_recording" not in est and not (out / "estimate_failures.npz").exists()
+    ROWS[-1]["outcome"] = "ok: no failure drawn; the earlier modes.rrd and estimate_failures.npz removed"
+
+
+def test_h13_a_resume_on_another_device_count_says_so(finished_run, tmp_path):
+    out = tmp_path / "h13"
+    code = (
+        "import sys; from mjx_robust import runner; from mjx_robust.cli import parse_sets\n"
+        "def stop(k, total, hist):\n    if k == 1: raise KeyboardInterrupt\n"
+        "try:\n    runner.run_scenario('toy-gaussian', sys.argv[1], seed=2, overrides=parse_sets(sys.argv[2:]), on_round=stop, record=False)\n"
+        "except KeyboardInterrupt:\n    print('stopped on', len(__import__('jax').devices()), 'devices')\n"
+    )
+    env = {**ENV, "XLA_FLAGS": (ENV.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()}
+    first = subprocess.run(
+        [sys.executable, "-c", code, str(out), *[a for a in tiny()[4:] if a != "--set"]],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert first.stdout.strip() == "stopped on 2 devices", first.stderr[-3000:]
+    assert io.read_json(out / "run.json")["device_counts"] == [2]
+    import jax
+
+    here = len(jax.devices())
+    assert here != 2  # this process: the default CPU device count
+    rc, _, err = call(["run", *TINY_RUN, "--out", str(out), "--resume", "--no-record"])
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert rc == 0 and len(lines) == 1 and lines[0].startswith("mjx-robust: warning: "), (rc, err)
+    assert f"ran on 2 device(s) and resumes on {here}" in lines[0] and "not bit for bit" in lines[0], lines[0]
+    ROWS.append(
+        {
+            "row": "H13",
+            "case": "run on 2 devices, killed at round 2, run --resume on 1",
+            "outcome": "exit 0, one line: " + lines[0][21:].replace(str(out), "DIR"),
+        }
+    )
+    summary = io.read_json(out / "summary.json")
+    assert summary["device"]["device_counts"] == [2, here] and summary["resumed_at_round"] == 2
+    a, b = io.read_npz(out / "populations.npz"), io.read_npz(finished_run / "populations.npz")  # the uninterrupted run on 1 device
+    floats = [k for k in a if a[k].dtype.kind == "f"]
+    assert floats and all(np.allclose(a[k], b[k], rtol=1e-4, atol=1e-5) for k in floats)  # float tolerance, as the line says
 
 
 # -- the table ----------------------------------------------------------------------------------------

@@ -73,7 +73,7 @@ def _lee_whiteley(h: jax.Array, eve: jax.Array, log_z: jax.Array, k: jax.Array) 
     cross = total * total - jnp.sum(by_eve * by_eve)
     mean = total / n
     factor = jnp.exp((k + 1.0) * jnp.log(n / (n - 1.0)))
-    rel = mean * mean - factor * cross / (n * n)
+    rel = mean * mean - factor * cross / (float(n) * n)  # a float: n * n of 46,341 particles is past int32
     z2 = jnp.exp(2.0 * log_z)
     return jnp.exp(log_z) * mean, z2 * rel
 
