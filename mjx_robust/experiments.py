@@ -136,7 +136,8 @@ def run_matrix(
         raise ConfigError(f"--stress-samples must be >= 0; got {stress_samples}")
     overrides = dict(overrides or {})
     registry.import_plugins(list(imports))
-    registry.load(scenario, **overrides)  # fail now, not in every run, on a bad name or override
+    # fail now, not in every run, on a bad name or override or a size past the limits
+    io.check_run_sizes(registry.load(scenario, **overrides).config)
     folders = [matrix_folder(runs, scenario, m, s, tag) for m in methods for s in seeds]
     todo = [(m, s, f) for (m, s), f in zip([(m, s) for m in methods for s in seeds], folders) if not RunFolder(f).is_finished()]
     t_end = None if deadline_s is None else time.monotonic() + deadline_s

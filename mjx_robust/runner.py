@@ -366,9 +366,9 @@ def _resumed_request(folder: RunFolder, request: dict[str, Any]) -> dict[str, An
     now = request["device_counts"][-1]
     if counts and counts[-1] != now and folder.checkpoint.exists():
         warnings.warn(
-            f"{folder.path} ran on {counts[-1]} device(s) and resumes on {now}: its result will equal an uninterrupted run's "
-            f"to float tolerance (a different reduction order), not bit for bit; resume on {counts[-1]} device(s) "
-            "(--devices, XLA_FLAGS) for a bit-identical result",
+            f"{folder.path} ran on {counts[-1]} device(s) and resumes on {now}: its result may then differ from an "
+            "uninterrupted run's in the last float digits (reductions in another order), so it is not bit-identical; "
+            f"resume on {counts[-1]} device(s) (--devices; XLA_FLAGS on CPU) to keep bit-identity",
             io.RunFolderWarning,
             stacklevel=3,
         )
