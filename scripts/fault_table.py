@@ -4,8 +4,8 @@
     python scripts/fault_table.py [--out benchmarks/faults]
 
 Runs ``tests/test_runfolder_faults.py`` (132 in-process CLI calls on damaged copies of a tiny
-run) and ``tests/test_run_folder_hostile.py`` (the hostile rows D1-D27: security,
-concurrency, resources) with ``MJX_ROBUST_FAULT_TABLE`` set, which makes them write
+run) and ``tests/test_run_folder_hostile.py`` (the hostile rows D1-D27 and H1-H13: security,
+concurrency, resources, deep and huge files, the machine) with ``MJX_ROBUST_FAULT_TABLE`` set, which makes them write
 ``fault_table.md``/``.json`` and ``hostile_table.md``/``.json`` after their checks; exits with the
 tests' status.
 """
