@@ -1022,13 +1022,9 @@ def test_h11_output_that_cannot_encode_a_character_degrades_to_escapes(tmp_path)
         assert rc == code, (rc, text)
         lines = [line for line in text[stream].splitlines() if line.strip()]
         assert len(lines) == 1 and escape in lines[0], text
-        ROWS.append(
-            {
-                "row": "H11",
-                "case": f"ASCII-only stdout and stderr; {argv[0]} of a non-ASCII folder name",
-                "outcome": f"exit {rc}: {lines[0].replace(str(tmp_path), 'DIR')}",
-            }
-        )
+        line = lines[0][len("mjx-robust: error: ") :] if rc else lines[0].split(";")[0] + " ... -> " + lines[0].rsplit(" -> ", 1)[-1]
+        case = f"ASCII-only stdout and stderr; {argv[0]} of a non-ASCII folder name"
+        ROWS.append({"row": "H11", "case": case, "outcome": f"exit {rc}: " + line.replace(str(tmp_path), "DIR")})
     assert (out / "summary.json").exists()
 
 
