@@ -198,6 +198,9 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, _raise_terminated) for sig in _STOP_SIGNALS}
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # e.g. `matrix ... &` from a script: the runs
+            # would inherit the ignored SIGINT and could not be stopped with it (a handler, unlike SIG_IGN, is not inherited)
+            previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while pending or running:
             while pending and len(running) < jobs and (t_end is None or time.monotonic() < t_end):
@@ -237,7 +240,7 @@ def _run_parallel(scenario, todo, overrides, imports, jobs, t_end, log) -> None:
         _stop(running, signal.SIGINT)  # passed on, and waited for: no run outlives the matrix
         raise
     except _Terminated as exc:
-        for sig in previous:  # a second signal (a hang-up is often repeated) must not cut the stopping short
+        for sig in _STOP_SIGNALS if previous else ():  # a second signal (a hang-up is often repeated) must not cut the stopping short
             signal.signal(sig, signal.SIG_IGN)
         with contextlib.suppress(OSError):  # after a hang-up the terminal may be gone
             log(f"{signal.Signals(exc.signum).name}: stopping {len(running)} runs (they resume from their checkpoints)")
