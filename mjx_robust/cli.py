@@ -24,6 +24,7 @@ and one line on stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import codecs
 import json
 import os
 import sys
@@ -35,8 +36,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from mjx_robust import scenarios, xla_cpu
 from mjx_robust.claims import PAPER_SCENARIOS
-from mjx_robust.config import ESTIMATE_BUDGET, METHODS, STRESS_SAMPLES, config_defaults, matrix_defaults
-from mjx_robust.errors import MjxRobustError
+from mjx_robust.config import ESTIMATE_BUDGET, METHODS, STRESS_SAMPLES, RunConfig, config_defaults, matrix_defaults
+from mjx_robust.errors import MjxRobustError, RunFolderWarning
 
 __all__ = ["main"]
 
@@ -221,7 +222,6 @@ def _cmd_sanity(args) -> int:
 
 def _check_run_sizes(name: str, overrides) -> None:
     """The size limits of scenario ``name``'s run configuration with ``overrides``, without building it."""
-    from mjx_robust.config import RunConfig
     from mjx_robust.runfolder import check_run_sizes
 
     item = scenarios.spec(name)
@@ -588,8 +588,6 @@ def _check_backend() -> None:
 def _ascii_safe_output() -> None:
     """stdout and stderr that cannot encode a character (``PYTHONIOENCODING=ascii``, a C locale)
     write it as a backslash escape instead of failing after the work is done."""
-    import codecs
-
     for stream in (sys.stdout, sys.stderr):
         encoding, reconfigure = getattr(stream, "encoding", None), getattr(stream, "reconfigure", None)
         if not encoding or reconfigure is None:
@@ -604,7 +602,6 @@ def _ascii_safe_output() -> None:
 def _one_line_warnings(previous):
     """A ``warnings.showwarning`` that prints a run folder's warning as one line on stderr and hands
     every other warning to ``previous``."""
-    from mjx_robust.runfolder import RunFolderWarning
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
         if issubclass(category, RunFolderWarning):
@@ -626,8 +623,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from mjx_robust.runfolder import RunFolderWarning
-
     warnings.simplefilter("always", RunFolderWarning)
     try:
         if getattr(args, "imports", None) is not None or "MJX_ROBUST_IMPORT" in os.environ:

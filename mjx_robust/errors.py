@@ -13,6 +13,7 @@ __all__ = [
     "ScenarioError",
     "RunDirError",
     "CaseDataError",
+    "RunFolderWarning",
 ]
 
 
@@ -41,3 +42,8 @@ class RunDirError(MjxRobustError, OSError):
 
 class CaseDataError(MjxRobustError, ValueError):
     """Malformed power-system case data (missing bus, no slack, islands...)."""
+
+
+class RunFolderWarning(UserWarning):
+    """Something a user should know about a run folder that does not stop the command (e.g. a run
+    resumed on another number of devices); ``mjx-robust`` prints it as one line."""

@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -746,8 +747,6 @@ def _panels(n: int):
 def _save(fig, out: str | os.PathLike) -> Path:
     """Draw ``fig`` in memory, then write it like every run file (atomically: a full disk leaves
     no partial figure, and an older figure at ``out`` stays)."""
-    from io import BytesIO
-
     import matplotlib.pyplot as plt
 
     out = Path(out)

@@ -62,7 +62,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from mjx_robust.errors import ConfigError, RunDirError
+from mjx_robust.errors import ConfigError, RunDirError, RunFolderWarning
 from mjx_robust.jsonio import to_json
 
 __all__ = [
@@ -98,11 +98,6 @@ __all__ = [
     "MAX_FOLDER_DEPTH",
     "LOCK_FILE",
 ]
-
-
-class RunFolderWarning(UserWarning):
-    """Something a user should know about a run folder that does not stop the command (e.g. a run
-    resumed on another number of devices); ``mjx-robust`` prints it as one line."""
 
 
 #: the lock a writer holds (see :meth:`RunFolder.lock`)
