@@ -145,13 +145,15 @@ _HOW_BIGGER = {
 
 #: the most bytes an ``.npz`` may inflate to (all members together; ``MJX_ROBUST_MAX_NPZ_BYTES`` raises it)
 MAX_NPZ_BYTES = 1 << 29
-#: the most bytes a JSON file of a run may have (``summary.json`` of 10^6 failure chains is about
-#: 25 MB; ``MJX_ROBUST_MAX_JSON_BYTES`` raises it); checked from its size before it is read
+#: the most bytes a JSON file of a run may have (``summary.json`` lists a cost per failure chain,
+#: about 24 bytes each as written at indent 2 (uniform float32 costs): some 24 MB for 10^6 chains;
+#: ``MJX_ROBUST_MAX_JSON_BYTES`` raises it); checked from its size before it is read
 MAX_JSON_BYTES = 1 << 27
-#: the deepest nesting a JSON file of a run may have (the files written here nest at most 5 deep);
+#: the deepest nesting a JSON file of a run may have (the files written here nest at most 6 deep:
+#: estimate.json measured on the toy);
 #: checked before it is parsed (Python's parser and everything after it recurse per level)
 MAX_JSON_DEPTH = 64
-#: the longest line of ``rounds.jsonl`` (a round's history row is about 1 KB); a log of N rounds
+#: the longest line of ``rounds.jsonl`` (a round's history row: 817 bytes on the toy); a log of N rounds
 #: may hold N + 2 lines (a torn and an extra one after a kill), so it is refused unread if larger
 MAX_ROUND_LINE_BYTES = 1 << 16
 #: how deep ``report`` and ``plot`` search a folder for run folders (a matrix is 2 deep)
