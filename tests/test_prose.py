@@ -29,7 +29,8 @@ BINARY = (".png", ".gz", ".npz", ".whl", ".jpg", ".pdf")
 # (pattern, why it has no place in the project's prose). Case-insensitive unless the pattern says otherwise.
 FORBIDDEN = [
     # development sessions; not pytest's fixture scope, nor subprocess's start_new_session
-    (r"(?<!scope=\")(?<!new_)\bsessions?\b(?!\")", "a development session"),
+    # (nor a POSIX process session: "an ssh session", "their own sessions", setsid's "new session")
+    (r"(?<!scope=\")(?<!new_)(?<!ssh )(?<!own )(?<!new )(?<!process )\bsessions?\b(?!\")", "a development session"),
     (r"\bissues?\b", "a tracker issue: say what the code or the measurement does instead"),
     (r"\btickets?\b", "a tracker ticket"),
     # a bare tracker number; not an upstream one (jax-ml/jax#39257) nor a Markdown anchor (README.md#2-convergence)
@@ -184,6 +185,8 @@ def test_the_patterns_catch_what_they_are_for():
     good = [
         '@pytest.fixture(scope="session")',
         "subprocess.Popen(cmd, start_new_session=True)",
+        "SIGHUP (a closed terminal or ssh session)",
+        "the runs are in their own sessions",
         "Controller helpers: an MLP policy with its weight prior",
         "def body(carry, inputs):",
         "the formation of multi-agent drones",
