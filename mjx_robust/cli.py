@@ -223,6 +223,9 @@ def _cmd_validate(args) -> int:
         f"validation of {_shown(args.run_dir)} on {args.backend}: "
         + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items())
     )
+    from mjx_robust.mjx.cpu import summary_lines  # the rates and the per-class agreement of each design
+
+    print("\n".join([*summary_lines(report), f"written to {_shown(os.path.join(args.run_dir, 'validation.json'))}"]))
     return 0
 
 

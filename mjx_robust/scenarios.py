@@ -41,6 +41,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Artifacts",
+    "NoParams",
     "ScenarioSpec",
     "Scenario",
     "register",
@@ -117,6 +118,11 @@ ENTRY_POINT_GROUP = "mjx_robust.scenarios"
 
 
 @dataclasses.dataclass(frozen=True)
+class NoParams:
+    """The parameters of a scenario registered with ``params=None``: none (``make_problem`` gets this)."""
+
+
+@dataclasses.dataclass(frozen=True)
 class ScenarioSpec:
     """A registered scenario: what it is, and how to build it.
 
@@ -126,7 +132,8 @@ class ScenarioSpec:
       failure: what counts as a failure, in words (``mjx-robust list``, the README).
       params: the scenario's parameters, a frozen dataclass (nested dataclasses and
         NamedTuples allowed) whose values are the defaults; overrides are applied
-        through it and typed by its fields.
+        through it and typed by its fields. ``None``: the scenario has none
+        (:class:`NoParams`; only run-config keys can be overridden).
       make_problem: ``params -> Problem``.
       run: the paper's :class:`RunConfig` values for this scenario.
       dims: optional ``params -> (dim x, dim y)`` computed without building the
@@ -164,9 +171,11 @@ class ScenarioSpec:
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
             raise ScenarioError(f"scenario names are non-empty and have no spaces; got {self.name!r}")
+        if self.params is None:
+            object.__setattr__(self, "params", NoParams())
         if not (dataclasses.is_dataclass(self.params) and not isinstance(self.params, type)):
             raise ScenarioError(
-                f"scenario {self.name}: params must be a dataclass instance (the default config); got {type(self.params).__name__}"
+                f"scenario {self.name}: params must be a dataclass instance (the default config) or None; got {type(self.params).__name__}"
             )
         if not callable(self.make_problem):
             raise ScenarioError(f"scenario {self.name}: make_problem must be callable")

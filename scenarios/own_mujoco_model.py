@@ -7,14 +7,18 @@
 The motor gives at most 1 N m, gravity about 4.9 N m per radian of lean: a push tips it over.
 """
 
-import dataclasses
-import functools
+from mjx_robust import xla_cpu
 
-import jax.numpy as jnp
+xla_cpu.apply()  # MJX's XLA flags on CPU: before anything creates a JAX array (no effect on GPUs)
 
-import mjx_robust as mr
-from mjx_robust import mjx as mrx
-from mjx_robust.systems.suite.scenes import no_energy, suite_xml
+import dataclasses  # noqa: E402
+import functools  # noqa: E402
+
+import jax.numpy as jnp  # noqa: E402
+
+import mjx_robust as mr  # noqa: E402
+from mjx_robust import mjx as mrx  # noqa: E402
+from mjx_robust.systems.suite.scenes import no_energy, suite_xml  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +92,4 @@ def main(argv=None) -> int:
 if __name__ == "__main__":
     import sys
 
-    from mjx_robust import xla_cpu
-
-    xla_cpu.apply()
     sys.exit(main())

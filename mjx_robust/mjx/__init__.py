@@ -18,7 +18,7 @@ and the agreement table), :mod:`~mjx_robust.mjx.control` (MLP and LQR helpers),
 :mod:`~mjx_robust.mjx.record` (rerun drawing). Importing this package imports JAX but not MuJoCo.
 """
 
-from mjx_robust.mjx.builder import FIELDS, MjxSystem, State, Trajectory, build, load_model
+from mjx_robust.mjx.builder import FIELDS, MjxProblem, MjxSystem, State, Trajectory, build, load_model
 from mjx_robust.mjx.control import lqr_gain, mlp
 from mjx_robust.mjx.cpu import cpu_trajectories, mjx_trajectories, validate_designs
 from mjx_robust.mjx.perturb import (
@@ -35,6 +35,7 @@ from mjx_robust.mjx.perturb import (
 
 __all__ = [
     "FIELDS",
+    "MjxProblem",
     "MjxSystem",
     "State",
     "Trajectory",

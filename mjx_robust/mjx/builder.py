@@ -16,8 +16,15 @@ against exogenous sample ``y``:
    ``>= 0``), and ``outcome(traj)`` (an integer class, ``outcomes`` names them) for the
    validation table.
 
-``state`` is a :class:`State` with the fields named in ``fields`` (``qpos``, ``qvel``,
-``time`` by default) and ``None`` for the others; both back ends build it the same way.
+``state`` is a :class:`State` with ``qpos``, ``qvel``, ``time`` and the fields ``fields`` adds,
+``None`` for the others; both back ends build it the same way. The trajectory also gives bodies,
+sites and sensors by name (``traj.body("hand").xpos``; :class:`Trajectory`), resolved at build time.
+
+**Checks.** :func:`build` refuses structural mistakes in one line (names, shapes, MJX features,
+MJCF errors naming the file, an ``observe`` returning None); :class:`MjxProblem` checks, when an
+engine starts, that a few prior samples' episodes are finite (:func:`check_finite`). On CPU
+:func:`build` applies :mod:`mjx_robust.xla_cpu`'s flags while JAX has not started, and warns
+when it has without them (:func:`cpu_flags`).
 
 **Gradients.** MJX's constraint solver is a ``lax.while_loop``, which reverse mode cannot pass,
 while forward mode can (as in push-franka). With ``gradients="forward"`` the episode is a
@@ -54,13 +61,29 @@ from mjx_robust.errors import ProblemError
 from mjx_robust.mjx.perturb import Bound, Perturbation, bind
 from mjx_robust.problem import Problem
 
-__all__ = ["State", "Trajectory", "MjxSystem", "build", "load_model", "FIELDS", "DERIVED_FIELDS"]
+__all__ = [
+    "State",
+    "Trajectory",
+    "NamedRecord",
+    "MjxSystem",
+    "MjxProblem",
+    "build",
+    "load_model",
+    "check_finite",
+    "FIELDS",
+    "DEFAULT_FIELDS",
+    "DERIVED_FIELDS",
+    "NAMED",
+]
 
 #: fields a controller may observe: integrated state (always fresh) ...
 BASIC_FIELDS = ("qpos", "qvel", "time", "act")
+#: the fields every :class:`State` has; ``fields=`` adds to them
+DEFAULT_FIELDS = ("qpos", "qvel", "time")
 #: ... and quantities of the last forward pass (position / velocity / sensor stages)
 DERIVED_FIELDS = ("xpos", "xquat", "site_xpos", "subtree_com", "sensordata", "cvel")
 FIELDS = BASIC_FIELDS + DERIVED_FIELDS
+CHECK_KEY_SALT = 0xC4EC  # the build-time check's samples: fold_in(key(0), salt)
 
 
 class State(NamedTuple):
@@ -78,13 +101,116 @@ class State(NamedTuple):
     cvel: Any = None
 
 
+#: what the name accessors of a :class:`Trajectory` give: kind -> {attribute: (mjData field, shape)}
+NAMED = {
+    "body": {"xpos": ("xpos", (3,)), "xquat": ("xquat", (4,)), "subtree_com": ("subtree_com", (3,)), "cvel": ("cvel", (6,))},
+    "site": {"xpos": ("site_xpos", (3,)), "xmat": ("site_xmat", (3, 3))},
+    "sensor": {"value": ("sensordata", None)},
+}
+_OBJ = {"body": "mjOBJ_BODY", "site": "mjOBJ_SITE", "sensor": "mjOBJ_SENSOR"}
+
+
+class NamedRecord(NamedTuple):
+    """One quantity a :class:`Trajectory` records by name: ``traj.body(name).attr`` and the like."""
+
+    kind: str  # body, site or sensor
+    name: str
+    attr: str  # xpos, xquat, ... ("value" for a sensor)
+    field: str  # the mjData / mjx.Data field
+    index: Any  # a row (body, site) or a slice of sensordata
+    shape: tuple[int, ...]
+
+    @property
+    def key(self) -> str:
+        return f"{self.kind}:{self.name}:{self.attr}"
+
+    def take(self, d):
+        """The value in ``mjx.Data`` / ``mujoco.MjData`` ``d`` (``site_xmat`` as a 3 x 3 matrix in both)."""
+        return getattr(d, self.field)[self.index].reshape(self.shape)
+
+
+def resolve_named(mj_model, kind: str, name: str, attr: str) -> NamedRecord:
+    """``traj.<kind>(name).<attr>`` against the compiled model; a :class:`ProblemError` names what is missing."""
+    import mujoco
+
+    from mjx_robust.mjx.perturb import _object_id
+
+    call = f"traj.{kind}({name!r})" + ("" if kind == "sensor" else f".{attr}")
+    if attr not in NAMED[kind]:
+        raise ProblemError(f"{call}: a {kind} has {', '.join(NAMED[kind])}")
+    i = _object_id(mujoco, mj_model, _OBJ[kind], name, call)
+    field, shape = NAMED[kind][attr]
+    if kind == "sensor":
+        adr, dim = int(mj_model.sensor_adr[i]), int(mj_model.sensor_dim[i])
+        return NamedRecord(kind, name, attr, field, slice(adr, adr + dim), (dim,))
+    return NamedRecord(kind, name, attr, field, i, shape)
+
+
+class _Probe:
+    """The ``named`` of the trajectory that :meth:`MjxSystem.check` traces the cost with: it resolves
+    each name asked for against the model (refusing unknown ones) and notes it, so that episodes
+    record exactly what ``cost``, ``margin`` and ``outcome`` read."""
+
+    def __init__(self, mj_model, steps: int):
+        self.mj_model, self.steps, self.asked = mj_model, steps, {}
+
+    def get(self, kind, name, attr):
+        rec = resolve_named(self.mj_model, kind, name, attr)
+        self.asked.setdefault(rec.key, rec)
+        return jnp.zeros((self.steps, *rec.shape), jnp.float32)
+
+
+class _Named:
+    __slots__ = ("_traj", "_kind", "_name")
+
+    def __init__(self, traj, kind, name):
+        self._traj, self._kind, self._name = traj, kind, name
+
+    def __getattr__(self, attr):
+        return self._traj._named(self._kind, self._name, attr)
+
+    def __repr__(self):
+        return f"traj.{self._kind}({self._name!r})"
+
+
 class Trajectory(NamedTuple):
-    """One episode, per control step (leading axis ``steps``): the state after the step and the control applied."""
+    """One episode, per control step (leading axis ``steps``): the state after the step and the control applied.
+
+    By name (resolved when the system is built: a name the model lacks is refused then):
+    ``traj.body("hand").xpos`` (also ``xquat``, ``subtree_com``, ``cvel``),
+    ``traj.site("tip").xpos`` (and ``xmat``, 3 x 3) and ``traj.sensor("touch")`` (its
+    ``sensordata`` entries), each ``(steps, ...)``. These are MuJoCo's values after each control
+    step, computed by the step's forward pass, i.e. from the state at the start of its last
+    physics step (for ``xpos``: the pose one step before ``traj.qpos``), the same on both back ends.
+    Only what ``cost``, ``margin`` and ``outcome`` read is recorded (``named``).
+    """
 
     qpos: Any
     qvel: Any
     ctrl: Any
     extra: Any = None
+    named: Any = None  # {NamedRecord.key: (steps, ...) array}
+
+    def body(self, name: str) -> _Named:
+        """``.xpos``, ``.xquat``, ``.subtree_com``, ``.cvel`` of the body called ``name``."""
+        return _Named(self, "body", name)
+
+    def site(self, name: str) -> _Named:
+        """``.xpos``, ``.xmat`` of the site called ``name``."""
+        return _Named(self, "site", name)
+
+    def sensor(self, name: str):
+        """The ``sensordata`` entries of the sensor called ``name``, ``(steps, dim)``."""
+        return self._named("sensor", name, "value")
+
+    def _named(self, kind, name, attr):
+        if isinstance(self.named, _Probe):
+            return self.named.get(kind, name, attr)
+        key = f"{kind}:{name}:{attr}"
+        if not self.named or key not in self.named:
+            call = f"traj.{kind}({name!r})" + ("" if kind == "sensor" else f".{attr}")
+            raise ProblemError(f"{call} was not recorded: trajectories record what cost, margin and outcome read when the system is built")
+        return self.named[key]
 
 
 def _default_observe(state: State):
@@ -103,6 +229,11 @@ def load_model(model: Any, edit: Callable | None = None):
         if edit is not None:
             raise ProblemError("edit= needs the model as a path, an MJCF string or a MjSpec, not a compiled MjModel")
         return model
+    where = "the MJCF string"
+    if isinstance(model, mujoco.MjSpec):
+        where = "the MjSpec"
+    elif isinstance(model, (str, os.PathLike)) and not str(model).lstrip().startswith("<"):
+        where = str(model)
     try:
         if isinstance(model, mujoco.MjSpec):
             spec = model
@@ -121,7 +252,38 @@ def load_model(model: Any, edit: Callable | None = None):
     except ProblemError:
         raise
     except Exception as exc:  # MuJoCo's parser / compiler
-        raise ProblemError(f"MuJoCo cannot compile the model: {' '.join(str(exc).split())}") from exc
+        raise ProblemError(f"MuJoCo cannot compile {where}: {' '.join(str(exc).split())}") from exc
+
+
+def cpu_flags() -> bool:
+    """Make sure MJX on CPU runs with :mod:`mjx_robust.xla_cpu`'s flags: add them to ``XLA_FLAGS``
+    while JAX has no back end yet (returns True); once JAX's CPU client exists without them (a
+    ``jnp`` array was made before, e.g. at import time), they can no longer act: warn, naming the
+    fix, and return False. No effect off CPU."""
+    import warnings
+
+    from jax._src import xla_bridge
+
+    from mjx_robust import xla_cpu
+
+    if not xla_bridge.backends_are_initialized():
+        xla_cpu.apply()
+        return True
+    if jax.default_backend() != "cpu":
+        return True
+    wanted = os.environ.get("MJX_ROBUST_XLA_CPU_FLAGS", xla_cpu.CPU_XLA_FLAGS).split()
+    have = os.environ.get("XLA_FLAGS", "")
+    missing = [f for f in wanted if f.split("=")[0] not in have]  # a flag set to another value is the user's choice
+    if missing:
+        warnings.warn(
+            f"JAX's CPU back end started without the XLA flags {' '.join(missing)} (a JAX array existed before "
+            "mjx_robust.mjx.build), so MJX episodes compile and run slower on CPU. "
+            "Call mjx_robust.xla_cpu.apply() before anything creates a JAX array, e.g. first thing in your script.",
+            UserWarning,
+            stacklevel=3,
+        )
+        return False
+    return True
 
 
 def _put_model(mj_model, where: str):
@@ -136,6 +298,21 @@ def _put_model(mj_model, where: str):
         raise ProblemError(f"MJX cannot load {where}: it does not implement {feature}{hint}") from exc
     except Exception as exc:
         raise ProblemError(f"MJX cannot load {where}: {type(exc).__name__}: {' '.join(str(exc).split())}") from exc
+
+
+@dataclasses.dataclass(frozen=True)
+class MjxProblem(Problem):
+    """The :class:`~mjx_robust.Problem` of an :class:`MjxSystem`: its :meth:`check` (which an
+    :class:`~mjx_robust.engine.Engine` calls when it starts) also runs the episodes of a few prior
+    samples and refuses non-finite observations, controls, states, costs or margins
+    (:func:`check_finite`); building the system stays free of episode compiles."""
+
+    finite_check: Callable | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    def check(self) -> None:
+        super().check()
+        if self.finite_check is not None:
+            self.finite_check()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -167,6 +344,7 @@ class MjxSystem:
     physics_call: str
     chunk: int
     where: str
+    check_samples: int = 4
     _cache: dict = dataclasses.field(default_factory=dict, repr=False)
 
     # -- shapes and flattening ---------------------------------------------------------
@@ -177,6 +355,35 @@ class MjxSystem:
     @property
     def duration(self) -> float:
         return self.steps * self.timestep
+
+    @property
+    def named_records(self) -> tuple[NamedRecord, ...]:
+        """What the trajectories record by name (found by :meth:`check` when the system is built)."""
+        return self._cache.get("named", ())
+
+    def _probe_names(self) -> None:
+        """Trace ``cost``, ``margin`` and ``outcome`` on a stand-in trajectory: resolve the names they ask for."""
+        nu = self.mj_model.nu
+        probe = _Probe(self.mj_model, self.steps)
+        st = State(**{f: jax.ShapeDtypeStruct(np.shape(getattr(_data_like(self), f)), jnp.float32) for f in self.fields})
+        extra_shape = None if self.extra is None else jax.eval_shape(self.extra, st)
+
+        def run():
+            z = lambda *shape: jnp.zeros((self.steps, *shape), jnp.float32)  # noqa: E731
+            ex = jax.tree.map(lambda a: jnp.zeros((self.steps, *a.shape), a.dtype), extra_shape)
+            traj = Trajectory(z(self.mj_model.nq), z(self.mj_model.nv), z(nu), ex, probe)
+            out = [self.cost_fn(traj), self.margin_fn(traj)]
+            if self.outcome_fn is not None:
+                out.append(self.outcome_fn(traj))
+            return out
+
+        try:
+            jax.eval_shape(run)
+        except ProblemError:
+            raise
+        except Exception:
+            pass  # the errors of cost / margin themselves are reported by check() on the real trajectory
+        self._cache["named"] = tuple(probe.asked.values())
 
     @property
     def needs_forward(self) -> bool:
@@ -265,7 +472,8 @@ class MjxSystem:
             d = mjx.step(m, d)
             st = self.state_of(d)
             extra = None if self.extra is None else self.extra(st)
-            return d, Trajectory(d.qpos, d.qvel, u, extra)
+            named = {r.key: r.take(d) for r in self.named_records} or None
+            return d, Trajectory(d.qpos, d.qvel, u, extra, named)
 
         _, traj = jax.lax.scan(body, d, jnp.arange(n))
         return traj
@@ -407,6 +615,14 @@ class MjxSystem:
             return jnp.where(self.margin_fn(traj) >= 0, 1, 0).astype(jnp.int32)
         return jnp.asarray(self.outcome_fn(traj), jnp.int32)
 
+    def evaluate_fn(self):
+        """Jitted: ``(cost, margin, outcome class)`` of a batch of trajectories (leading axis)."""
+        fn = self._cache.get("evaluate")
+        if fn is None:
+            fn = jax.jit(jax.vmap(lambda t: (*self.evaluate_trajectory(t), self.classify(t))))
+            self._cache["evaluate"] = fn
+        return fn
+
     def cost(self, x, y):
         """The Problem's cost: ``(J, margin)`` of one MJX episode."""
         return self.evaluate_trajectory(self.trajectory(x, y))
@@ -414,7 +630,8 @@ class MjxSystem:
     @property
     def problem(self):
         if "problem" not in self._cache:
-            self._cache["problem"] = Problem(
+            self._cache["problem"] = MjxProblem(
+                finite_check=self.check_finite,
                 cost=self.cost,
                 design_prior=self.design_prior,
                 failure_prior=self.failure_prior,
@@ -426,18 +643,28 @@ class MjxSystem:
         return self._cache["problem"]
 
     # -- checks ------------------------------------------------------------------------------------
+    def check_finite(self) -> None:
+        """:func:`check_finite` on ``check_samples`` prior samples, once (an engine calls it when it starts)."""
+        if not self._cache.get("finite_checked"):
+            check_finite(self, self.check_samples)
+            self._cache["finite_checked"] = True
+
     def check(self) -> None:
-        """Trace one step and the cost on prior-shaped inputs; raise :class:`ProblemError` on a mismatch."""
+        """Trace one step and the cost on prior-shaped inputs; raise :class:`ProblemError` on a mismatch
+        (and on a name the model lacks in ``traj.body(...)``, ``traj.site(...)``, ``traj.sensor(...)``)."""
+        self._probe_names()
         x = jax.eval_shape(self.design_prior.sample, jax.random.key(0))
         nu = self.mj_model.nu
         st = State(**{f: jax.ShapeDtypeStruct(np.shape(getattr(_data_like(self), f)), jnp.float32) for f in self.fields})
+        hint = f"the state has the fields {', '.join(self.fields)}; the others are None unless fields= asks for them"
         try:
             obs = jax.eval_shape(self.observe, st)
         except Exception as exc:
-            raise ProblemError(
-                f"{self.name}: observe(state) failed: {type(exc).__name__}: {exc} (the state has the fields {', '.join(self.fields)}; "
-                "ask for others with fields=...)"
-            ) from exc
+            raise ProblemError(f"{self.name}: observe(state) failed: {type(exc).__name__}: {exc} ({hint})") from exc
+        leaves = jax.tree.leaves(obs, is_leaf=lambda a: a is None)
+        if obs is None or not leaves or any(a is None for a in leaves):
+            got = "None" if obs is None else ("nothing" if not leaves else "a structure with None in it")
+            raise ProblemError(f"{self.name}: observe(state) returned {got}, not an array for the policy ({hint})")
         try:
             u = jax.eval_shape(self.policy, x, obs, jax.ShapeDtypeStruct((), jnp.float32))
         except Exception as exc:
@@ -459,6 +686,77 @@ class MjxSystem:
             c = jax.eval_shape(self.classify, traj)
             if c.shape != ():
                 raise ProblemError(f"{self.name}: outcome(traj) must return one integer class; got shape {c.shape}")
+
+
+def _first(bad) -> int | None:
+    """The first index along the leading axis where ``bad`` (steps, ...) is true, else None."""
+    rows = np.flatnonzero(np.asarray(bad).reshape(np.shape(bad)[0], -1).any(axis=1))
+    return int(rows[0]) if rows.size else None
+
+
+def _entries(v) -> str:
+    v = np.asarray(v).reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(v))
+    kinds = sorted({"NaN" if np.isnan(v[i]) else "inf" for i in bad})
+    shown = ", ".join(str(int(i)) for i in bad[:8]) + (", ..." if bad.size > 8 else "")
+    return f"{'/'.join(kinds)} at entries [{shown}] of {v.size}"
+
+
+def check_finite(system: MjxSystem, n: int, seed: int = 0) -> None:
+    """``n`` MJX episodes of prior designs against prior samples: a :class:`ProblemError` naming the
+    first part that is non-finite (the observation, the policy's controls, the simulation, the cost or
+    the margin), the control step and the entries, in one line.
+
+    The episodes run through :meth:`MjxSystem.host_primal`, the compiled function an engine round
+    calls on CPU (so the check adds no compile there); only when a control is non-finite is the
+    sample replayed on CPU MuJoCo to tell the observation from the policy.
+    """
+    if n < 1:
+        return
+    kx, ky = jax.random.split(jax.random.fold_in(jax.random.key(seed), CHECK_KEY_SALT))
+    xs = jax.vmap(system.design_prior.sample)(jax.random.split(kx, n))
+    ys = jax.vmap(system.failure_prior.sample)(jax.random.split(ky, n))
+    xf = np.asarray(jax.vmap(lambda a: ravel_pytree(a)[0])(xs), np.float32)
+    yf = np.asarray(jax.vmap(lambda a: ravel_pytree(a)[0])(ys), np.float32)
+    traj = system.unflatten(jnp.asarray(system.host_primal(xf, yf)))
+    cost, margin = system.evaluate_fn()(traj)[:2]
+    cost, margin = np.asarray(cost), np.asarray(margin)
+    problems = []
+    for i in range(n):
+        ctrl, qpos, qvel = (np.asarray(a[i]) for a in (traj.ctrl, traj.qpos, traj.qvel))
+        k_u = _first(~np.isfinite(ctrl))
+        k_s = _first(~(np.isfinite(qpos).all(axis=-1) & np.isfinite(qvel).all(axis=-1)))
+        if k_u is not None and (k_s is None or k_u <= k_s):
+            problems.append((i, "control", k_u, ctrl[k_u]))
+        elif k_s is not None:
+            problems.append((i, "simulation", k_s, np.concatenate([qpos[k_s], qvel[k_s]])))
+        elif not np.isfinite(cost[i]):
+            problems.append((i, "cost", None, cost[i]))
+        elif not np.isfinite(margin[i]):
+            problems.append((i, "margin", None, margin[i]))
+    if not problems:
+        return
+    i, part, k, value = problems[0]
+    x, y = jax.tree.map(lambda a: a[i], xs), jax.tree.map(lambda a: np.asarray(a[i]), ys)
+    dt = system.timestep
+    if part == "control":
+        from mjx_robust.mjx.cpu import first_nonfinite_control
+
+        found = first_nonfinite_control(system, x, y, k + 1)
+        if found is not None and found[0] == "observation":
+            k, value = found[1], found[2]
+            what = f"observe(state) is non-finite ({_entries(value)}) at control step {k} (t = {k * dt:.4g} s)"
+        else:
+            k, value = (found[1], found[2]) if found is not None else (k, value)
+            what = f"policy(design, obs, t) is non-finite ({_entries(value)} of the controls) at control step {k} (t = {k * dt:.4g} s), from a finite observation"
+    elif part == "simulation":
+        what = f"the simulation is non-finite ({_entries(value)} of qpos and qvel) after control step {k} (t = {(k + 1) * dt:.4g} s), with finite controls"
+    else:
+        what = f"{part}(traj) is {'NaN' if np.isnan(value) else value} on a finite trajectory"
+    raise ProblemError(
+        f"{system.name}: {what}, in prior sample {i} ({len(problems)} of {n} checked prior samples non-finite): "
+        "failure chains would reject every such proposal; fix it, or pass check_samples=0 to skip this check"
+    )
 
 
 def _np_set(arr, index, v):
@@ -493,12 +791,13 @@ def build(
     extra: Callable | None = None,
     outcome: Callable | None = None,
     outcomes: Sequence[str] | None = None,
-    fields: Sequence[str] = ("qpos", "qvel", "time"),
+    fields: Sequence[str] = (),
     failure_level: float | None = None,
     edit: Callable | None = None,
     gradients: str = "forward",
     physics_call: str = "auto",
     chunk: int = 16,
+    check_samples: int = 4,
     name: str = "mujoco",
 ) -> MjxSystem:
     """Turn a MuJoCo model and a controller into an :class:`MjxSystem` (``.problem`` is the Problem).
@@ -516,15 +815,20 @@ def build(
       extra: optional ``extra(state)`` recorded after every step (``traj.extra``).
       outcome, outcomes: optional ``outcome(traj) -> int`` class and the classes' names, for the
         validation table (default: ``("ok", "failed")`` from the margin).
-      fields: the :class:`State` fields the functions read (:data:`FIELDS`).
+      fields: :class:`State` fields the functions read besides ``qpos``, ``qvel`` and ``time``,
+        which every state has (:data:`FIELDS`; e.g. ``("xpos", "sensordata")``).
       failure_level: the cost level of a failure on tables (the margin decides).
       edit: ``edit(spec)`` changes the ``MjSpec`` before compiling (see :func:`load_model`).
       gradients: ``"forward"`` (see the module doc) or ``"none"``.
       physics_call: ``"auto"`` (host call on CPU), ``"host"`` or ``"inline"``.
       chunk: lanes per host-call chunk.
+      check_samples: prior samples whose episodes must be finite (:func:`check_finite`: the
+        observation, the controls, the simulation, the cost and the margin), checked once when an
+        engine starts on the problem (``problem.check()``); 0 skips the check.
       name: the problem's name.
     """
 
+    cpu_flags()
     where = str(model) if isinstance(model, (str, os.PathLike)) and not str(model).lstrip().startswith("<") else "the model"
     mj_model = load_model(model, edit)
     _, mjx_model = _put_model(mj_model, where)
@@ -539,8 +843,9 @@ def build(
     n = int(steps) if steps is not None else int(round(float(duration) / dt))
     if n < 1:
         raise ProblemError(f"the episode must have at least one step of {dt} s; got {n}")
-    fields = tuple(fields)
+    fields = (fields,) if isinstance(fields, str) else tuple(fields)
     bad = [f for f in fields if f not in FIELDS]
+    fields = tuple(dict.fromkeys((*DEFAULT_FIELDS, *fields)))
     if bad:
         raise ProblemError(f"unknown state fields {bad}; choose from {', '.join(FIELDS)}")
     if gradients not in ("forward", "none"):
@@ -549,6 +854,8 @@ def build(
         raise ProblemError(f"physics_call must be 'auto', 'host' or 'inline'; got {physics_call!r}")
     if int(chunk) < 1:
         raise ProblemError(f"chunk must be >= 1; got {chunk}")
+    if int(check_samples) < 0:
+        raise ProblemError(f"check_samples must be >= 0; got {check_samples}")
     perturbations = list(perturbations)
     if not perturbations:
         raise ProblemError("give at least one perturbation: the exogenous parameters the failures are made of")
@@ -580,6 +887,7 @@ def build(
         physics_call=physics_call,
         chunk=int(chunk),
         where=where,
+        check_samples=int(check_samples),
     )
     system.check()
     return system

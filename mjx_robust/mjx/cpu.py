@@ -28,7 +28,16 @@ from mjx_robust.errors import ConfigError
 from mjx_robust.mjx.builder import DERIVED_FIELDS, MjxSystem, State, Trajectory
 from mjx_robust.stress import wilson_interval
 
-__all__ = ["VALIDATION_KEY_SALT", "sample_exogenous", "cpu_trajectories", "mjx_trajectories", "compare", "validate_designs"]
+__all__ = [
+    "VALIDATION_KEY_SALT",
+    "sample_exogenous",
+    "cpu_trajectories",
+    "mjx_trajectories",
+    "first_nonfinite_control",
+    "compare",
+    "summary_lines",
+    "validate_designs",
+]
 
 VALIDATION_KEY_SALT = 0xB17  # the validation samples come from fold_in(key(seed), salt)
 
@@ -69,17 +78,7 @@ def cpu_trajectories(system: MjxSystem, x, ys, *, substeps: int = 1, keep_bodies
     base = system.mj_model
     models, datas = [], []
     for i in range(n):
-        y = _sample(ys, i)
-        m = copy.copy(base)
-        for b in system.bound:
-            if b.spec.target == "model":
-                getattr(m, b.spec.field)[b.index] = b.values(np, y[b.name])
-        if sub > 1:
-            m.opt.timestep = base.opt.timestep / sub
-        d = mujoco.MjData(m)
-        d.qpos[:], d.qvel[:] = system.initial_qpos_qvel(np, y)
-        if system.needs_forward:
-            mujoco.mj_forward(m, d)
+        m, d = _cpu_model(system, _sample(ys, i), sub)
         models.append(m)
         datas.append(d)
     samples = [_sample(ys, i) for i in range(n)]
@@ -92,6 +91,8 @@ def cpu_trajectories(system: MjxSystem, x, ys, *, substeps: int = 1, keep_bodies
     qvel = np.zeros((n, steps, nv))
     ctrl = np.zeros((n, steps, nu))
     extras = []
+    records = system.named_records
+    named = {r.key: np.zeros((n, steps, *r.shape)) for r in records}
     bodies = (np.zeros((n, steps, base.nbody, 3)), np.zeros((n, steps, base.nbody, 4))) if keep_bodies else None
     x = jax.tree.map(jnp.asarray, x)
 
@@ -107,6 +108,8 @@ def cpu_trajectories(system: MjxSystem, x, ys, *, substeps: int = 1, keep_bodies
             for _ in range(sub):
                 mujoco.mj_step(m, d)
             qpos[i, k], qvel[i, k], ctrl[i, k] = d.qpos, d.qvel, u[i]
+            for r in records:
+                named[r.key][i, k] = r.take(d)
             if keep_bodies:
                 bodies[0][i, k], bodies[1][i, k] = d.xpos, d.xquat
         if extra is not None:
@@ -114,8 +117,53 @@ def cpu_trajectories(system: MjxSystem, x, ys, *, substeps: int = 1, keep_bodies
     ex = None
     if extra is not None:
         ex = jax.tree.map(lambda *a: np.stack(a, axis=1), *extras)
-    traj = Trajectory(qpos, qvel, ctrl, ex)
+    traj = Trajectory(qpos, qvel, ctrl, ex, named or None)
     return (traj, bodies) if keep_bodies else traj
+
+
+def _cpu_model(system: MjxSystem, y, substeps: int = 1):
+    """A copy of the ``MjModel`` with sample ``y``'s model perturbations, and its data at the initial state."""
+    import mujoco
+
+    base = system.mj_model
+    m = copy.copy(base)
+    for b in system.bound:
+        if b.spec.target == "model":
+            getattr(m, b.spec.field)[b.index] = b.values(np, y[b.name])
+    if substeps > 1:
+        m.opt.timestep = base.opt.timestep / substeps
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = system.initial_qpos_qvel(np, y)
+    if system.needs_forward:
+        mujoco.mj_forward(m, d)
+    return m, d
+
+
+def first_nonfinite_control(system: MjxSystem, x, y, steps: int):
+    """Replay design ``x`` against one sample ``y`` on CPU MuJoCo for up to ``steps`` control steps:
+    ``("observation", k, obs)`` or ``("policy", k, u)`` at the first step whose observation or control
+    is non-finite, else None (what :func:`mjx_robust.mjx.builder.check_finite` reports)."""
+    import mujoco
+
+    y = {k: np.asarray(v, dtype=np.float64) for k, v in y.items()}
+    m, d = _cpu_model(system, y)
+    observe = _jitted(system, "observe", lambda: jax.jit(system.observe))
+    policy = _jitted(system, "policy", lambda: jax.jit(lambda x, obs, t: jnp.asarray(system.policy(x, obs, t))))
+    x = jax.tree.map(jnp.asarray, x)
+    dt = float(system.mj_model.opt.timestep)
+    for k in range(int(steps)):
+        st = State(**{f: np.asarray(getattr(d, f), dtype=np.float32) for f in system.fields})
+        obs = observe(st)
+        flat = np.concatenate([np.ravel(np.asarray(a)) for a in jax.tree.leaves(obs)] or [np.zeros(0)])
+        if not np.all(np.isfinite(flat)):
+            return ("observation", k, flat)
+        u = np.asarray(policy(x, obs, np.float32(k * dt)), dtype=np.float64)
+        if not np.all(np.isfinite(u)):
+            return ("policy", k, u)
+        d.ctrl[:] = u
+        d.xfrc_applied[:] = system.applied_force(np, y, k)
+        mujoco.mj_step(m, d)
+    return None
 
 
 def mjx_trajectories(system: MjxSystem, x, ys) -> Trajectory:
@@ -128,11 +176,7 @@ def mjx_trajectories(system: MjxSystem, x, ys) -> Trajectory:
 
 def evaluate(system: MjxSystem, traj: Trajectory) -> dict[str, np.ndarray]:
     """Cost, margin and outcome class of each trajectory (leading axis)."""
-    fn = _jitted(
-        system,
-        "evaluate",
-        lambda: jax.jit(jax.vmap(lambda t: (*system.evaluate_trajectory(t), system.classify(t)))),
-    )
+    fn = system.evaluate_fn()
     t32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), traj)
     cost, margin, code = fn(t32)
     return {"cost": np.asarray(cost, np.float64), "margin": np.asarray(margin, np.float64), "code": np.asarray(code)}
@@ -179,6 +223,32 @@ def compare(system: MjxSystem, cpu: dict[str, np.ndarray], mjx: dict[str, np.nda
             "max": float(np.nanmax(diff)),
         },
     }
+
+
+def _rate(row: dict[str, Any]) -> str:
+    lo, hi = row.get("failure_rate_ci95", (float("nan"), float("nan")))
+    return f"{row['failure_rate']:.4g} [{lo:.4g}, {hi:.4g}]"
+
+
+def summary_lines(report: dict[str, Any]) -> list[str]:
+    """What ``mjx-robust validate`` prints of a validation report, one line per design and per class:
+    each back end's failure rate with its 95 % interval, the class agreement, and per class the
+    counts and P(other back end says c | this one says c). Entries of other shapes are skipped."""
+    lines = []
+    for label, row in report.items():
+        if not (isinstance(row, dict) and "class_agreement" in row):
+            continue
+        backends = [k for k, v in row.items() if isinstance(v, dict) and "failure_rate" in v]
+        rates = ", ".join(f"{k} failure rate {_rate(row[k])}" for k in backends)
+        lines.append(f"  {label}: {rates}; class agreement {row['class_agreement']:.4g}")
+        for name, c in (row.get("class_agreement_per_class") or {}).items():
+            given = ", ".join(
+                f"P(mjx says it | cpu does) {c['given_cpu']:.4g}" if k == "given_cpu" else f"P(cpu says it | mjx does) {c['given_mjx']:.4g}"
+                for k in ("given_cpu", "given_mjx")
+                if c.get(k) is not None
+            )
+            lines.append(f"    {name}: cpu {c['cpu_count']}, mjx {c['mjx_count']}" + (f"; {given}" if given else ""))
+    return lines
 
 
 def validate_designs(system: MjxSystem, designs: dict[str, Any], n: int, seed: int, *, substeps: int = 1) -> dict[str, Any]:

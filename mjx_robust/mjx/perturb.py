@@ -174,6 +174,9 @@ class Bound:
         return xp.broadcast_to(v, base.shape) if xp is jnp else np.broadcast_to(v, base.shape)
 
 
+_PLURAL = {"body": "bodies", "equality": "equalities"}
+
+
 def _object_id(mujoco, model, kind: str, name: str, what: str) -> int:
     obj = getattr(mujoco.mjtObj, kind)
     i = mujoco.mj_name2id(model, obj, name)
@@ -189,12 +192,15 @@ def _object_id(mujoco, model, kind: str, name: str, what: str) -> int:
             "mjOBJ_CAMERA": model.ncam,
             "mjOBJ_LIGHT": model.nlight,
             "mjOBJ_EQUALITY": model.neq,
+            "mjOBJ_SENSOR": model.nsensor,
         }[kind]
         known = [mujoco.mj_id2name(model, obj, j) for j in range(count)]
         known = [k for k in known if k]
         kind_word = kind[6:].lower()
         listed = ", ".join(known[:20]) + (" ..." if len(known) > 20 else "")
-        raise ProblemError(f"{what}: the model has no {kind_word} named {name!r}; its named {kind_word}s: {listed or '(none)'}")
+        raise ProblemError(
+            f"{what}: the model has no {kind_word} named {name!r}; its named {_PLURAL.get(kind_word, kind_word + 's')}: {listed or '(none)'}"
+        )
     return i
 
 
