@@ -75,6 +75,8 @@ BUILTIN: dict[str, str] = {
     "push-franka": "mjx_robust.systems.push.scenarios",
     "cartpole-lqr": "mjx_robust.systems.suite.scenarios",
     "walker-stand": "mjx_robust.systems.suite.scenarios",
+    "finger-turn": "mjx_robust.systems.suite.scenarios",
+    "push-box": "mjx_robust.systems.suite.scenarios",
 }
 
 

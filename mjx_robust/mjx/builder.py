@@ -43,8 +43,10 @@ forward-mode version); elsewhere it is inlined.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -52,13 +54,14 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax._src import xla_bridge
 from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
 
-from mjx_robust import priors
+from mjx_robust import priors, xla_cpu
 from mjx_robust.assets import import_mjx
 from mjx_robust.errors import ProblemError
-from mjx_robust.mjx.perturb import Bound, Perturbation, bind
+from mjx_robust.mjx.perturb import Bound, Perturbation, _object_id, bind
 from mjx_robust.problem import Problem
 
 __all__ = [
@@ -70,6 +73,7 @@ __all__ = [
     "build",
     "load_model",
     "check_finite",
+    "first_nonfinite_control",
     "FIELDS",
     "DEFAULT_FIELDS",
     "DERIVED_FIELDS",
@@ -132,8 +136,6 @@ class NamedRecord(NamedTuple):
 def resolve_named(mj_model, kind: str, name: str, attr: str) -> NamedRecord:
     """``traj.<kind>(name).<attr>`` against the compiled model; a :class:`ProblemError` names what is missing."""
     import mujoco
-
-    from mjx_robust.mjx.perturb import _object_id
 
     call = f"traj.{kind}({name!r})" + ("" if kind == "sensor" else f".{attr}")
     if attr not in NAMED[kind]:
@@ -260,12 +262,6 @@ def cpu_flags() -> bool:
     while JAX has no back end yet (returns True); once JAX's CPU client exists without them (a
     ``jnp`` array was made before, e.g. at import time), they can no longer act: warn, naming the
     fix, and return False. No effect off CPU."""
-    import warnings
-
-    from jax._src import xla_bridge
-
-    from mjx_robust import xla_cpu
-
     if not xla_bridge.backends_are_initialized():
         xla_cpu.apply()
         return True
@@ -445,6 +441,24 @@ class MjxSystem:
             elif on:
                 f = _np_set(f, b.index, v)
         return f
+
+    def cpu_model(self, y, substeps: int = 1):
+        """CPU MuJoCo: a copy of the ``MjModel`` with sample ``y``'s model perturbations (NumPy values), and
+        its ``MjData`` at the sample's initial state (``substeps`` > 1: a timestep that many times smaller)."""
+        import mujoco
+
+        base = self.mj_model
+        m = copy.copy(base)
+        for b in self.bound:
+            if b.spec.target == "model":
+                getattr(m, b.spec.field)[b.index] = b.values(np, y[b.name])
+        if substeps > 1:
+            m.opt.timestep = base.opt.timestep / substeps
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = self.initial_qpos_qvel(np, y)
+        if self.needs_forward:
+            mujoco.mj_forward(m, d)
+        return m, d
 
     def state_of(self, d) -> State:
         """The :class:`State` of an ``mjx.Data`` / ``mujoco.MjData`` (the requested fields)."""
@@ -740,8 +754,6 @@ def check_finite(system: MjxSystem, n: int, seed: int = 0) -> None:
     x, y = jax.tree.map(lambda a: a[i], xs), jax.tree.map(lambda a: np.asarray(a[i]), ys)
     dt = system.timestep
     if part == "control":
-        from mjx_robust.mjx.cpu import first_nonfinite_control
-
         found = first_nonfinite_control(system, x, y, k + 1)
         if found is not None and found[0] == "observation":
             k, value = found[1], found[2]
@@ -757,6 +769,32 @@ def check_finite(system: MjxSystem, n: int, seed: int = 0) -> None:
         f"{system.name}: {what}, in prior sample {i} ({len(problems)} of {n} checked prior samples non-finite): "
         "failure chains would reject every such proposal; fix it, or pass check_samples=0 to skip this check"
     )
+
+
+def first_nonfinite_control(system: MjxSystem, x, y, steps: int):
+    """Replay design ``x`` against one sample ``y`` on CPU MuJoCo for up to ``steps`` control steps:
+    ``("observation", k, obs)`` or ``("policy", k, u)`` at the first step whose observation or control
+    is non-finite, else None (what :func:`check_finite` reports)."""
+    import mujoco
+
+    y = {k: np.asarray(v, dtype=np.float64) for k, v in y.items()}
+    m, d = system.cpu_model(y)
+    observe = system._cache.setdefault("observe_jit", jax.jit(system.observe))
+    policy = system._cache.setdefault("policy_jit", jax.jit(lambda x, obs, t: jnp.asarray(system.policy(x, obs, t))))
+    x = jax.tree.map(jnp.asarray, x)
+    dt = system.timestep
+    for k in range(int(steps)):
+        obs = observe(State(**{f: np.asarray(getattr(d, f), dtype=np.float32) for f in system.fields}))
+        flat = np.concatenate([np.ravel(np.asarray(a)) for a in jax.tree.leaves(obs)] or [np.zeros(0)])
+        if not np.all(np.isfinite(flat)):
+            return ("observation", k, flat)
+        u = np.asarray(policy(x, obs, np.float32(k * dt)), dtype=np.float64)
+        if not np.all(np.isfinite(u)):
+            return ("policy", k, u)
+        d.ctrl[:] = u
+        d.xfrc_applied[:] = system.applied_force(np, y, k)
+        mujoco.mj_step(m, d)
+    return None
 
 
 def _np_set(arr, index, v):
@@ -824,7 +862,9 @@ def build(
       chunk: lanes per host-call chunk.
       check_samples: prior samples whose episodes must be finite (:func:`check_finite`: the
         observation, the controls, the simulation, the cost and the margin), checked once when an
-        engine starts on the problem (``problem.check()``); 0 skips the check.
+        engine starts on the problem (``problem.check()``); 0 skips the check. On CPU it runs the
+        compiled episode the engine's rounds call anyway; where the episode is inlined (GPUs) it
+        compiles the episode once more.
       name: the problem's name.
     """
 

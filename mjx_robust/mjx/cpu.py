@@ -16,7 +16,6 @@ the confusion matrix and the cost differences.
 
 from __future__ import annotations
 
-import copy
 import time
 from typing import Any
 
@@ -33,7 +32,6 @@ __all__ = [
     "sample_exogenous",
     "cpu_trajectories",
     "mjx_trajectories",
-    "first_nonfinite_control",
     "compare",
     "summary_lines",
     "validate_designs",
@@ -78,7 +76,7 @@ def cpu_trajectories(system: MjxSystem, x, ys, *, substeps: int = 1, keep_bodies
     base = system.mj_model
     models, datas = [], []
     for i in range(n):
-        m, d = _cpu_model(system, _sample(ys, i), sub)
+        m, d = system.cpu_model(_sample(ys, i), sub)
         models.append(m)
         datas.append(d)
     samples = [_sample(ys, i) for i in range(n)]
@@ -119,51 +117,6 @@ def cpu_trajectories(system: MjxSystem, x, ys, *, substeps: int = 1, keep_bodies
         ex = jax.tree.map(lambda *a: np.stack(a, axis=1), *extras)
     traj = Trajectory(qpos, qvel, ctrl, ex, named or None)
     return (traj, bodies) if keep_bodies else traj
-
-
-def _cpu_model(system: MjxSystem, y, substeps: int = 1):
-    """A copy of the ``MjModel`` with sample ``y``'s model perturbations, and its data at the initial state."""
-    import mujoco
-
-    base = system.mj_model
-    m = copy.copy(base)
-    for b in system.bound:
-        if b.spec.target == "model":
-            getattr(m, b.spec.field)[b.index] = b.values(np, y[b.name])
-    if substeps > 1:
-        m.opt.timestep = base.opt.timestep / substeps
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = system.initial_qpos_qvel(np, y)
-    if system.needs_forward:
-        mujoco.mj_forward(m, d)
-    return m, d
-
-
-def first_nonfinite_control(system: MjxSystem, x, y, steps: int):
-    """Replay design ``x`` against one sample ``y`` on CPU MuJoCo for up to ``steps`` control steps:
-    ``("observation", k, obs)`` or ``("policy", k, u)`` at the first step whose observation or control
-    is non-finite, else None (what :func:`mjx_robust.mjx.builder.check_finite` reports)."""
-    import mujoco
-
-    y = {k: np.asarray(v, dtype=np.float64) for k, v in y.items()}
-    m, d = _cpu_model(system, y)
-    observe = _jitted(system, "observe", lambda: jax.jit(system.observe))
-    policy = _jitted(system, "policy", lambda: jax.jit(lambda x, obs, t: jnp.asarray(system.policy(x, obs, t))))
-    x = jax.tree.map(jnp.asarray, x)
-    dt = float(system.mj_model.opt.timestep)
-    for k in range(int(steps)):
-        st = State(**{f: np.asarray(getattr(d, f), dtype=np.float32) for f in system.fields})
-        obs = observe(st)
-        flat = np.concatenate([np.ravel(np.asarray(a)) for a in jax.tree.leaves(obs)] or [np.zeros(0)])
-        if not np.all(np.isfinite(flat)):
-            return ("observation", k, flat)
-        u = np.asarray(policy(x, obs, np.float32(k * dt)), dtype=np.float64)
-        if not np.all(np.isfinite(u)):
-            return ("policy", k, u)
-        d.ctrl[:] = u
-        d.xfrc_applied[:] = system.applied_force(np, y, k)
-        mujoco.mj_step(m, d)
-    return None
 
 
 def mjx_trajectories(system: MjxSystem, x, ys) -> Trajectory:

@@ -1,6 +1,6 @@
-"""``cartpole-lqr`` and ``walker-stand``: dm-control suite models on the MJX builder.
+"""``cartpole-lqr``, ``walker-stand``, ``finger-turn`` and ``push-box``: scenes on the MJX builder.
 
-See :mod:`mjx_robust.systems.suite.scenes` for the scenes, controllers, priors and failures; the
+See :mod:`mjx_robust.systems.suite.scenes` and :mod:`mjx_robust.systems.suite.contact` for the scenes, controllers, priors and failures; the
 problems are built by :func:`mjx_robust.mjx.build` and validated on CPU MuJoCo by
 :func:`mjx_robust.mjx.validate_designs`. Importing this module does not import MuJoCo.
 """
@@ -8,9 +8,9 @@ problems are built by :func:`mjx_robust.mjx.build` and validated on CPU MuJoCo b
 from __future__ import annotations
 
 from mjx_robust.scenarios import ScenarioSpec
-from mjx_robust.systems.suite.setup import CartpoleParams, WalkerParams, make_problem, system_of
+from mjx_robust.systems.suite.setup import CartpoleParams, FingerParams, PushBoxParams, WalkerParams, make_problem, system_of
 
-__all__ = ["SCENARIOS", "CartpoleParams", "WalkerParams", "system_of"]
+__all__ = ["SCENARIOS", "CartpoleParams", "WalkerParams", "FingerParams", "PushBoxParams", "system_of"]
 
 
 _RUN = {
@@ -65,5 +65,29 @@ SCENARIOS = [
         record="mjx_robust.systems.suite.record:record",
         validate="mjx_robust.systems.suite.validate:validate",
         smoke={**_SMOKE, "duration": 0.05},
+    ),
+    ScenarioSpec(
+        name="finger-turn",
+        description="dm-control's finger flicks its spinner to 1 rad (MJX builder, contacts): periodic PD motion vs damping, friction, mass, motors",
+        failure="J >= 1: the spinner never reaches 1 rad within 2 s",
+        params=FingerParams(),
+        make_problem=make_problem,
+        dims=lambda p: (5, 7),
+        run=dict(_RUN),
+        record="mjx_robust.systems.suite.record:record",
+        validate="mjx_robust.systems.suite.validate:validate",
+        smoke={**_SMOKE, "duration": 0.05},
+    ),
+    ScenarioSpec(
+        name="push-box",
+        description="a paddle pushes a free box along a line (MJX builder, contacts): push gains vs box mass, frictions, offset, a shove",
+        failure="J >= 1: the box ends short of x = 0.38 m or more than 6 cm off the line",
+        params=PushBoxParams(),
+        make_problem=make_problem,
+        dims=lambda p: (4, 6),
+        run=dict(_RUN),
+        record="mjx_robust.systems.suite.record:record",
+        validate="mjx_robust.systems.suite.validate:validate",
+        smoke={**_SMOKE, "duration": 0.025},
     ),
 ]

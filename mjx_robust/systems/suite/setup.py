@@ -1,5 +1,5 @@
-"""The suite family's set-up: :class:`CartpoleParams` and :class:`WalkerParams` (the default
-configurations) and the :class:`~mjx_robust.mjx.MjxSystem` / :class:`~mjx_robust.problem.Problem` of a
+"""The suite family's set-up: :class:`CartpoleParams`, :class:`WalkerParams`, :class:`FingerParams`
+and :class:`PushBoxParams` (the default configurations) and the :class:`~mjx_robust.mjx.MjxSystem` / :class:`~mjx_robust.problem.Problem` of a
 parameter set (the scenarios are in :mod:`mjx_robust.systems.suite.scenarios`). Importing this
 module does not import MuJoCo."""
 
@@ -8,9 +8,10 @@ from __future__ import annotations
 import dataclasses
 
 from mjx_robust.errors import ConfigError
+from mjx_robust.systems.suite.contact import FingerScene, PushBoxScene, finger_system, push_box_system
 from mjx_robust.systems.suite.scenes import CartpoleScene, WalkerScene, cartpole_system, walker_system
 
-__all__ = ["CartpoleParams", "WalkerParams", "system_of", "make_problem"]
+__all__ = ["CartpoleParams", "WalkerParams", "FingerParams", "PushBoxParams", "system_of", "make_problem"]
 
 
 def _check(p) -> None:
@@ -48,6 +49,32 @@ class WalkerParams:
         _check(self)
 
 
+@dataclasses.dataclass(frozen=True)
+class FingerParams:
+    """``finger-turn``'s parameters: ``scene.*`` (:class:`~mjx_robust.systems.suite.contact.FingerScene`) and the back ends'."""
+
+    scene: FingerScene = FingerScene()
+    cpu_substeps: int = 1
+    record_episodes: int = 2
+    physics_chunk: int = 16
+
+    def __post_init__(self) -> None:
+        _check(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class PushBoxParams:
+    """``push-box``'s parameters: ``scene.*`` (:class:`~mjx_robust.systems.suite.contact.PushBoxScene`) and the back ends'."""
+
+    scene: PushBoxScene = PushBoxScene()
+    cpu_substeps: int = 1
+    record_episodes: int = 2
+    physics_chunk: int = 16
+
+    def __post_init__(self) -> None:
+        _check(self)
+
+
 def system_of(params):
     """The :class:`~mjx_robust.mjx.MjxSystem` of a parameter set (built once per configuration)."""
 
@@ -55,7 +82,11 @@ def system_of(params):
         return cartpole_system(params.scene, params.physics_chunk)
     if isinstance(params, WalkerParams):
         return walker_system(params.scene, params.physics_chunk)
-    raise ConfigError(f"suite scenarios take CartpoleParams or WalkerParams; got {type(params).__name__}")
+    if isinstance(params, FingerParams):
+        return finger_system(params.scene, params.physics_chunk)
+    if isinstance(params, PushBoxParams):
+        return push_box_system(params.scene, params.physics_chunk)
+    raise ConfigError(f"suite scenarios take CartpoleParams, WalkerParams, FingerParams or PushBoxParams; got {type(params).__name__}")
 
 
 def make_problem(params):
