@@ -47,6 +47,7 @@ QUENCH_TARGETS = ("both", "design", "failure")
 REPAIR_OBJECTIVES = ("robust", "paper")
 SELECTIONS = ("validation", "posterior")
 ADAPT_TARGETS = ("design", "both", "failure", "none")
+PRECONDITIONERS = ("prior", "none")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,7 +72,7 @@ class RunConfig:
     failure_aggregate: str = "min"  # how a failure scores against the designs: min (paper) | softmin | mean
     softmin_sharpness: float = 0.05  # for failure_aggregate=softmin (the reference code's 0.05 is close to a mean)
     # -- how the repair aims (see docs/README "Methods"; the paper's exact method: repair_objective=paper,
-    #    select=posterior, adapt_step_size=none, quench_monotone=false) ------------------------------
+    #    select=posterior, adapt_step_size=none, quench_monotone=false, design_preconditioner=none) ----
     repair_objective: str = (
         "robust"  # robust: standardised J + failure hinge over predicted failures and prior samples | paper: mean J over predicted failures
     )
@@ -84,6 +85,7 @@ class RunConfig:
     target_accept_mala: float = 0.57  # target acceptance rate for MALA when adapting
     target_accept_rmh: float = 0.234  # target acceptance rate for RMH when adapting
     adapt_rate: float = 0.5  # per MCMC step and chain: log tau += adapt_rate * (acceptance - target)
+    design_preconditioner: str = "prior"  # the design chains' per-coordinate step (MALA, RMH, quench / GD / DR gradient steps): prior (M^-1 = diag(c^2), c = the design prior's standard deviations over their geometric mean) | none (one tau for every coordinate, the paper)
     quench_monotone: bool = True  # noise-free gradient steps (quench, GD, DR) are kept only if they do not lower the log-density (a kept step grows the chain's step by 20 %, a refused one halves it)
     test_samples: int = 100  # fixed prior samples for the per-round test cost
     stress_samples: int = STRESS_SAMPLES  # samples in the stress test
@@ -111,7 +113,12 @@ class RunConfig:
                 else str(self.adapt_step_size).lower() in ("true", "1", "yes", "on")
             )
             object.__setattr__(self, "adapt_step_size", "both" if on else "none")
-        for name, allowed in (("repair_objective", REPAIR_OBJECTIVES), ("select", SELECTIONS), ("adapt_step_size", ADAPT_TARGETS)):
+        for name, allowed in (
+            ("repair_objective", REPAIR_OBJECTIVES),
+            ("select", SELECTIONS),
+            ("adapt_step_size", ADAPT_TARGETS),
+            ("design_preconditioner", PRECONDITIONERS),
+        ):
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
         if self.repair_prior_samples < 0:
@@ -192,8 +199,15 @@ def matrix_defaults() -> dict[str, str]:
 
 def paper_settings() -> dict[str, Any]:
     """The run-config values that turn off what the toolkit adds to the paper's Algorithm 1
-    (the repair objective, validation selection, step-size adaptation, monotone quenching)."""
-    return {"repair_objective": "paper", "select": "posterior", "adapt_step_size": "none", "quench_monotone": False}
+    (the repair objective, validation selection, step-size adaptation, monotone quenching, the design
+    chains' preconditioner)."""
+    return {
+        "repair_objective": "paper",
+        "select": "posterior",
+        "adapt_step_size": "none",
+        "quench_monotone": False,
+        "design_preconditioner": "none",
+    }
 
 
 def _is_node(obj: Any) -> bool:

@@ -51,7 +51,7 @@ import numpy as np
 from mjx_robust import samplers, sharding
 from mjx_robust.config import RunConfig
 from mjx_robust.errors import ConfigError, ProblemError
-from mjx_robust.priors import sample_n
+from mjx_robust.priors import coordinate_scales, sample_n
 from mjx_robust.problem import Problem
 
 __all__ = [
@@ -235,6 +235,7 @@ class Engine:
         self._initial_fn = jax.jit(self._initial_extras)
         self.robust = self.config.repair_objective == "robust"
         self.validate = self.config.select == "validation"
+        self.design_scale = self._design_preconditioner()
 
     # -- set-up ------------------------------------------------------------------
     def _keys(self, key: jax.Array) -> dict[str, jax.Array]:
@@ -410,12 +411,24 @@ class Engine:
         return logdensity
 
     # -- one population's M steps ----------------------------------------------------
+    def _design_preconditioner(self) -> PyTree | None:
+        """The design chains' per-coordinate step scales (``scale`` of :mod:`mjx_robust.samplers`):
+        with ``design_preconditioner=prior`` the design prior's standard deviations over their
+        geometric mean (:func:`samplers.unit_volume_scales`), so MALA proposes ``x + tau c^2 g +
+        sqrt(2 tau) c xi``, RMH ``x + sqrt(2 tau) c xi`` and a gradient step is ``x + tau c^2 g``.
+        ``None`` (every coordinate the same tau) with ``none``, without design chains, or where
+        the prior's scales are all equal (the identity: the unscaled kernels run)."""
+        if self.config.design_preconditioner == "none" or not self._design_kernels:
+            return None
+        return samplers.unit_volume_scales(coordinate_scales(self.problem.design_prior))
+
     def _adapts(self, population: str) -> bool:
         return self.config.adapt_step_size in ("both", population)
 
-    def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size, adapt: bool):
+    def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size, adapt: bool, scale: PyTree | None = None):
         """M steps of the round's kernel for every chain; returns positions, final log-densities,
         acceptance and gradient norm per chain, and the population's step size for the next round.
+        ``scale``: the kernels' per-coordinate step scales (the design preconditioner; None: none).
 
         MALA and the noise-free gradient step are one kernel (:func:`samplers.langevin`)
         with the noise flag read from the round's kernel index, and the chain's first
@@ -456,7 +469,7 @@ class Engine:
         def branch(family):
             def run(positions):
                 if family == "langevin":
-                    blank = samplers.langevin(logdensity_fn, step_size, clip, noise, monotone).blank
+                    blank = samplers.langevin(logdensity_fn, step_size, clip, noise, monotone, scale).blank
 
                     def one_chain(position, chain_key):
                         step_keys = jax.random.split(chain_key, cfg.substeps)
@@ -465,7 +478,7 @@ class Engine:
 
                         def body(carry, inputs):
                             state, log_tau = carry
-                            sampler = samplers.langevin(logdensity_fn, jnp.exp(log_tau), clip, noise, monotone)
+                            sampler = samplers.langevin(logdensity_fn, jnp.exp(log_tau), clip, noise, monotone, scale)
                             state, info = sampler.step(inputs[0], state, first=inputs[1])
                             log_tau = jnp.where(inputs[1], log_tau, new_log_tau(log_tau, info.acceptance_rate, info.is_accepted))
                             return (state, log_tau), (info.acceptance_rate, info.grad_norm)
@@ -474,12 +487,12 @@ class Engine:
                         return state.position, state.logdensity, jnp.mean(acc[1:]), jnp.mean(gnorm[1:]), log_tau
 
                 else:
-                    init = samplers.KERNELS[family](logdensity_fn, step_size, clip).init
+                    init = samplers.KERNELS[family](logdensity_fn, step_size, clip, scale=scale).init
 
                     def one_chain(position, chain_key):
                         def body(carry, step_key):
                             state, log_tau = carry
-                            state, info = samplers.KERNELS[family](logdensity_fn, jnp.exp(log_tau), clip).step(step_key, state)
+                            state, info = samplers.KERNELS[family](logdensity_fn, jnp.exp(log_tau), clip, scale=scale).step(step_key, state)
                             log_tau = jnp.where(
                                 adapting, jnp.clip(log_tau + cfg.adapt_rate * (info.acceptance_rate - target), lo, hi), log_tau
                             )
@@ -514,7 +527,7 @@ class Engine:
             # the chains' final log-densities are the tempered posterior of the final designs
             # (non-finite values already -inf): no second evaluation
             designs, x_logp, x_acc, x_gnorm, step_x = self._advance(
-                self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x, self._adapts("design")
+                self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x, self._adapts("design"), self.design_scale
             )
             x_acc_mean = jnp.mean(x_acc)
         else:

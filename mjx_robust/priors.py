@@ -22,6 +22,13 @@ supports them has two more pure methods:
 The target of an estimator is then the sampling distribution itself, not ``log_prob``
 (which for :class:`SmoothUniform` is a smoothed density). :func:`missing_standard_map`
 says what a prior lacks.
+
+**Per-coordinate scales.** ``coordinate_scales() -> PyTree`` (every prior here has it) gives
+each coordinate's standard deviation under the prior, shaped like a position, as numpy
+arrays: ``Normal``'s ``scale``, ``SmoothUniform``'s width over ``sqrt(12)``, a ``Joint``'s
+components'. The engine's design preconditioner (``RunConfig.design_preconditioner``) steps
+each coordinate in proportion to it. :func:`coordinate_scales` also serves a prior without
+the method, from the spread of its samples.
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ __all__ = [
     "SmoothUniform",
     "Joint",
     "sample_n",
+    "coordinate_scales",
     "check_prior",
     "missing_standard_map",
     "check_standard_map",
@@ -130,6 +138,10 @@ class Normal:
     def to_standard(self, x: jax.Array) -> jax.Array:
         return (x - self.loc) / self.scale
 
+    def coordinate_scales(self) -> np.ndarray:
+        """Each coordinate's standard deviation: ``scale``."""
+        return np.asarray(self.scale, np.float32)
+
     def __repr__(self) -> str:
         return f"Normal(shape={self.shape})"
 
@@ -186,6 +198,10 @@ class SmoothUniform:
     def to_standard(self, x: jax.Array) -> jax.Array:
         return uniform_to_standard(x, self.low, self.high)
 
+    def coordinate_scales(self) -> np.ndarray:
+        """Each coordinate's standard deviation under the uniform :meth:`sample` draws: ``(high - low) / sqrt(12)``."""
+        return (np.asarray(self.high - self.low, np.float64) / math.sqrt(12.0)).astype(np.float32)
+
     def __repr__(self) -> str:
         return f"SmoothUniform(shape={self.shape}, sharpness={self.sharpness})"
 
@@ -227,6 +243,10 @@ class Joint:
         parts = self._treedef.flatten_up_to(x)
         return jax.tree.unflatten(self._treedef, [p.to_standard(v) for p, v in zip(self._leaves, parts)])
 
+    def coordinate_scales(self) -> PyTree:
+        """Each component's scales (:func:`coordinate_scales`), in the structure of a sample."""
+        return jax.tree.unflatten(self._treedef, [coordinate_scales(p) for p in self._leaves])
+
     def __repr__(self) -> str:
         return f"Joint({self.components!r})"
 
@@ -234,6 +254,37 @@ class Joint:
 def sample_n(prior: Prior, key: jax.Array, n: int) -> PyTree:
     """Draw ``n`` independent samples, stacked along a new leading axis."""
     return jax.vmap(prior.sample)(jax.random.split(key, n))
+
+
+#: Prior draws behind the scales of a prior without ``coordinate_scales()`` (fixed key: deterministic).
+SCALE_SAMPLES = 1024
+
+
+def coordinate_scales(prior: Any) -> PyTree:
+    """Each coordinate's spread under ``prior``, shaped like a position (numpy float32 arrays).
+
+    The prior's own ``coordinate_scales()`` where it has one (every prior of this module),
+    else the standard deviation of :data:`SCALE_SAMPLES` draws (key 0, so the same every time).
+    Raises :class:`ProblemError` when a coordinate's spread is not finite and > 0 (a
+    coordinate the prior does not vary has no scale to step by).
+    """
+    method = getattr(prior, "coordinate_scales", None)
+    if callable(method):
+        scales = jax.tree.map(lambda s: np.asarray(s, np.float32), method())
+        how = "its coordinate_scales()"
+    else:
+        draws = sample_n(prior, jax.random.key(0), SCALE_SAMPLES)
+        scales = jax.tree.map(lambda d: np.std(np.asarray(d, np.float64), axis=0).astype(np.float32), draws)
+        how = f"the spread of {SCALE_SAMPLES} of its samples"
+    for path, leaf in jax.tree_util.tree_flatten_with_path(scales)[0]:
+        if not np.all(np.isfinite(leaf) & (leaf > 0)):
+            where = jax.tree_util.keystr(path) or "its position"
+            bad = np.asarray(leaf).ravel()[~(np.isfinite(np.asarray(leaf).ravel()) & (np.asarray(leaf).ravel() > 0))][0]
+            raise ProblemError(
+                f"prior {prior!r}: the per-coordinate scale of {where} from {how} is {bad}, not a finite number > 0; "
+                "give the prior a coordinate_scales() method or run with design_preconditioner=none"
+            )
+    return scales
 
 
 def missing_standard_map(prior: Any) -> list[str]:

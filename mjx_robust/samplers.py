@@ -24,6 +24,14 @@ What comes from blackjax and what is ours:
   the MALA proposal, its log ratio and the accept/reject draw.
 * The gradient step ``x + tau * grad`` used for quenching and for the GD and DR
   baselines is ours (blackjax has no optimiser kernels).
+* The diagonal preconditioner (``scale``) is ours: blackjax's MALA has no mass matrix. With
+  per-coordinate scales ``c`` (a PyTree shaped like a position; ``M^-1 = diag(c^2)``) MALA
+  proposes ``x' = x + tau c^2 g(x) + sqrt(2 tau) c xi`` and corrects with the matching
+  asymmetric ratio (the reverse move's drift and the norm ``|(x - x' - tau c^2 g(x')) / c|^2``):
+  exactly blackjax's MALA run in the coordinates ``z = x / c`` (tested equal), so the chain
+  still targets the exact density. The gradient step becomes ``x + tau c^2 g`` and RMH's
+  noise ``sqrt(2 tau) c xi``. ``scale=None`` is the identity and runs the unscaled code.
+  :func:`unit_volume_scales` turns a prior's per-coordinate spreads into such scales.
 * :func:`sanitize` is ours: blackjax has no hook for repairing gradients. It wraps a
   log-density so that (a) a NaN or inf value becomes ``-inf`` (such a proposal is
   always rejected, and blackjax's acceptance already maps a NaN log-ratio to
@@ -44,6 +52,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
 
 __all__ = [
@@ -57,6 +66,7 @@ __all__ = [
     "gradient_step",
     "langevin",
     "pcn",
+    "unit_volume_scales",
     "metropolis_step",
     "MOVES",
     "KERNELS",
@@ -130,20 +140,52 @@ def sanitize(logdensity_fn: LogDensity, grad_clip: float | jax.Array | None = No
     return wrapped
 
 
+def unit_volume_scales(spreads: PyTree) -> PyTree | None:
+    """Per-coordinate scales ``c_i = s_i / G`` from spreads ``s_i`` (e.g. a prior's standard
+    deviations), ``G`` their geometric mean, as float32 numpy arrays shaped like ``spreads``.
+
+    ``prod c_i = 1`` (``det M = 1``): the preconditioner reshapes a step, it does not change its
+    overall size, so a step size keeps the meaning of a step for a coordinate of typical spread
+    (and a configured one stays comparable). ``None`` (the identity) when every spread is the same.
+    Raises ``ValueError`` unless every spread is finite and > 0.
+    """
+    leaves, treedef = jax.tree.flatten(spreads)
+    arrays = [np.asarray(leaf, np.float64) for leaf in leaves]
+    flat = np.concatenate([a.ravel() for a in arrays]) if arrays else np.zeros(0)
+    if flat.size == 0 or not np.all(np.isfinite(flat)) or np.any(flat <= 0):
+        raise ValueError("per-coordinate spreads must be finite and > 0")
+    if np.all(flat == flat[0]):
+        return None
+    geometric_mean = np.exp(np.mean(np.log(flat)))
+    return jax.tree.unflatten(treedef, [(a / geometric_mean).astype(np.float32) for a in arrays])
+
+
+def _scaled(tree: PyTree, scale: PyTree | None, power: int = 1) -> PyTree:
+    """``tree * scale**power`` leafwise (``scale=None``: ``tree`` itself, nothing computed)."""
+    if scale is None:
+        return tree
+    if power == -1:
+        return jax.tree.map(lambda t, c: t / jnp.asarray(c, t.dtype), tree, scale)
+    return jax.tree.map(lambda t, c: t * jnp.asarray(c, t.dtype) ** power, tree, scale)
+
+
 def _state_from(position: PyTree, logdensity_fn: LogDensity) -> SamplerState:
     value, grad = jax.value_and_grad(logdensity_fn)(position)
     return SamplerState(position, value, grad)
 
 
-def mala(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+def mala(
+    logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None, scale: PyTree | None = None
+) -> Sampler:
     """Metropolis-adjusted Langevin: ``x' = x + tau g(x) + sqrt(2 tau) xi``, MH-corrected.
 
     blackjax's MALA kernel (its random draws, proposal and asymmetric correction in log space;
     tested equal to it) on the sanitised log-density, made of the pieces :func:`langevin` and
-    :func:`metropolis_step` share.
+    :func:`metropolis_step` share. With per-coordinate ``scale`` ``c``: ``x' = x + tau c^2 g(x)
+    + sqrt(2 tau) c xi`` and the matching correction (module docstring).
     """
     target = sanitize(logdensity_fn, grad_clip)
-    move = metropolis_step("mala", lambda position: (_state_from(position, target), None), step_size)
+    move = metropolis_step("mala", lambda position: (_state_from(position, target), None), step_size, scale=scale)
 
     def init(position: PyTree) -> SamplerState:
         return _state_from(position, target)
@@ -155,12 +197,15 @@ def mala(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: flo
     return Sampler(init, step)
 
 
-def rmh(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None) -> Sampler:
+def rmh(
+    logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None, scale: PyTree | None = None
+) -> Sampler:
     """Random-walk Metropolis-Hastings with proposal ``x' = x + sqrt(2 tau) xi`` (gradient-free).
 
     Uses blackjax's additive-step random walk. ``grad_clip`` is accepted for a common
     signature and ignored; the state's gradient slot holds zeros and no gradient is
-    ever computed.
+    ever computed. With per-coordinate ``scale`` ``c`` the noise is ``sqrt(2 tau) c xi``
+    (still symmetric: the same ratio).
     """
     import blackjax
 
@@ -172,7 +217,7 @@ def rmh(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: floa
         leaves, treedef = jax.tree.flatten(position)
         keys = jax.random.split(key, len(leaves))
         noise = [sigma.astype(leaf.dtype) * jax.random.normal(k, jnp.shape(leaf), leaf.dtype) for k, leaf in zip(keys, leaves)]
-        return jax.tree.unflatten(treedef, noise)
+        return _scaled(jax.tree.unflatten(treedef, noise), scale)
 
     def init(position: PyTree) -> SamplerState:
         return SamplerState(position, target(position), jax.tree.map(jnp.zeros_like, position))
@@ -187,9 +232,14 @@ def rmh(logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: floa
 
 
 def gradient_step(
-    logdensity_fn: LogDensity, step_size: float | jax.Array, grad_clip: float | jax.Array | None = None, monotone: bool | jax.Array = False
+    logdensity_fn: LogDensity,
+    step_size: float | jax.Array,
+    grad_clip: float | jax.Array | None = None,
+    monotone: bool | jax.Array = False,
+    scale: PyTree | None = None,
 ) -> Sampler:
-    """Noise-free gradient ascent on the log-density, ``x' = x + tau g(x)`` (quenching, GD, DR).
+    """Noise-free gradient ascent on the log-density, ``x' = x + tau g(x)`` (quenching, GD, DR);
+    with per-coordinate ``scale`` ``c``: ``x' = x + tau c^2 g(x)``, a diagonally scaled step.
 
     Always accepted, as in the paper, except that a step into a region where the
     log-density is not finite is refused (the chain stays put), so an invalid region
@@ -204,7 +254,8 @@ def gradient_step(
 
     def step(key: jax.Array, state: SamplerState) -> tuple[SamplerState, SamplerInfo]:
         del key
-        proposed = jax.tree.map(lambda x, g: x + jnp.asarray(step_size, x.dtype) * g, state.position, state.logdensity_grad)
+        drift = _scaled(state.logdensity_grad, scale, 2)
+        proposed = jax.tree.map(lambda x, g: x + jnp.asarray(step_size, x.dtype) * g, state.position, drift)
         new = _state_from(proposed, target)
         ok = _keep_gradient_step(new.logdensity, state.logdensity, monotone)
         chosen = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, state)
@@ -224,23 +275,30 @@ def _keep_gradient_step(new_logdensity: jax.Array, old_logdensity: jax.Array, mo
 # --- the pieces every Metropolis-Hastings kernel here is made of ------------------------------------
 
 
-def _mala_proposal(state: SamplerState, xi: PyTree, drift: jax.Array, sigma: jax.Array) -> PyTree:
-    """``x + drift g(x) + sigma xi``: MALA's proposal with ``drift = tau``, ``sigma = sqrt(2 tau)``."""
+def _mala_proposal(state: SamplerState, xi: PyTree, drift: jax.Array, sigma: jax.Array, scale: PyTree | None = None) -> PyTree:
+    """``x + drift c^2 g(x) + sigma c xi``: MALA's proposal with ``drift = tau``, ``sigma = sqrt(2 tau)``
+    (``c``: the per-coordinate ``scale``; none: 1)."""
     return jax.tree.map(
-        lambda p, g, n: p + drift.astype(p.dtype) * g + sigma.astype(n.dtype) * n, state.position, state.logdensity_grad, xi
+        lambda p, g, n: p + drift.astype(p.dtype) * g + sigma.astype(n.dtype) * n,
+        state.position,
+        _scaled(state.logdensity_grad, scale, 2),
+        _scaled(xi, scale),
     )
 
 
-def _mala_energy(state: SamplerState, new: SamplerState, tau) -> jax.Array:
-    """blackjax.mcmc.mala's transition energy from ``state`` to ``new``."""
-    theta = jax.tree.map(lambda x, nx, g: x - nx - tau * g, state.position, new.position, new.logdensity_grad)
+def _mala_energy(state: SamplerState, new: SamplerState, tau, scale: PyTree | None = None) -> jax.Array:
+    """blackjax.mcmc.mala's transition energy from ``state`` to ``new``: ``-log p(new) - log q(state | new)``
+    up to a constant, with ``q`` the proposal ``N(new + tau c^2 g(new), 2 tau diag(c^2))``."""
+    drift = _scaled(new.logdensity_grad, scale, 2)
+    theta = jax.tree.map(lambda x, nx, g: x - nx - tau * g, state.position, new.position, drift)
+    theta = _scaled(theta, scale, -1)
     dot = sum(jnp.sum(t * t) for t in jax.tree.leaves(theta))
     return -new.logdensity + 0.25 * (1.0 / tau) * dot
 
 
-def _mala_log_ratio(state: SamplerState, new: SamplerState, tau) -> jax.Array:
+def _mala_log_ratio(state: SamplerState, new: SamplerState, tau, scale: PyTree | None = None) -> jax.Array:
     """MALA's log Metropolis-Hastings ratio for the move ``state -> new`` (asymmetric proposal)."""
-    return _mala_energy(new, state, tau) - _mala_energy(state, new, tau)
+    return _mala_energy(new, state, tau, scale) - _mala_energy(state, new, tau, scale)
 
 
 def _sum_squares(tree: PyTree) -> jax.Array:
@@ -273,7 +331,9 @@ def _metropolis(key: jax.Array, log_ratio: jax.Array) -> tuple[jax.Array, jax.Ar
 MOVES = ("mala", "rmh", "pcn")
 
 
-def metropolis_step(kernel: str, evaluate: Callable[[PyTree], tuple[SamplerState, Any]], step_size: float | jax.Array) -> Callable:
+def metropolis_step(
+    kernel: str, evaluate: Callable[[PyTree], tuple[SamplerState, Any]], step_size: float | jax.Array, scale: PyTree | None = None
+) -> Callable:
     """One Metropolis-Hastings step of ``kernel`` on the target that ``evaluate`` describes.
 
     ``evaluate(position) -> (SamplerState, aux)`` gives the target's log-density there (for
@@ -282,24 +342,27 @@ def metropolis_step(kernel: str, evaluate: Callable[[PyTree], tuple[SamplerState
     (state, aux, SamplerInfo)``. Moves: ``mala`` (``x + tau g + sqrt(2 tau) xi``, asymmetric
     correction), ``rmh`` (``x + sqrt(2 tau) xi``), ``pcn`` (``sqrt(1 - b^2) x + b xi``,
     ``b = min(tau, 1)``; the target is taken relative to ``N(0, I)``). A proposal whose
-    log-density is not finite, or whose log ratio is NaN, is rejected.
+    log-density is not finite, or whose log ratio is NaN, is rejected. ``scale`` (per-coordinate
+    ``c``, ``mala`` and ``rmh`` only) preconditions the move as in :func:`mala` and :func:`rmh`.
     """
     if kernel not in MOVES:
         raise ValueError(f"unknown kernel {kernel!r}; choose one of {', '.join(MOVES)}")
+    if kernel == "pcn" and scale is not None:
+        raise ValueError("pcn takes no per-coordinate scale: its proposal is reversible for N(0, I) only")
 
     def step(key: jax.Array, state: SamplerState, aux: Any = None) -> tuple[SamplerState, Any, SamplerInfo]:
         key_noise, key_accept = jax.random.split(key)
         xi = _gaussian_like(key_noise, state.position)
         tau = jnp.asarray(step_size)
         if kernel == "mala":
-            proposed = _mala_proposal(state, xi, tau, jnp.sqrt(2.0 * tau))
+            proposed = _mala_proposal(state, xi, tau, jnp.sqrt(2.0 * tau), scale)
         elif kernel == "rmh":
-            proposed = _rmh_proposal(state, xi, tau)
+            proposed = _rmh_proposal(state, _scaled(xi, scale), tau)
         else:
             proposed = _pcn_proposal(state, xi, tau)
         new, new_aux = evaluate(proposed)
         if kernel == "mala":
-            log_ratio = _mala_log_ratio(state, new, tau)
+            log_ratio = _mala_log_ratio(state, new, tau, scale)
         elif kernel == "rmh":
             log_ratio = new.logdensity - state.logdensity
         else:
@@ -354,6 +417,7 @@ def langevin(
     grad_clip: float | jax.Array | None = None,
     noise: bool | jax.Array = True,
     monotone: bool | jax.Array = False,
+    scale: PyTree | None = None,
 ) -> Sampler:
     """MALA and the noise-free gradient step in one kernel, switched by a (traced) ``noise`` flag.
 
@@ -363,7 +427,8 @@ def langevin(
     (``x' = x + tau g``, kept unless its log-density is not finite or, with ``monotone``,
     lower than the start's). Because the flag is a
     value, not a Python branch, an engine whose rounds switch from sampling to quenching
-    compiles the cost and its gradient once instead of once per kernel.
+    compiles the cost and its gradient once instead of once per kernel. ``scale``: per-coordinate
+    ``c`` for both (``x + tau c^2 g + sqrt(2 tau) c xi``, the matching correction; module docstring).
     """
     target = sanitize(logdensity_fn, grad_clip)
     noise = jnp.asarray(noise, bool)
@@ -385,9 +450,9 @@ def langevin(
         first = jnp.asarray(first, bool)
         sigma = jnp.where(noise & ~first, jnp.sqrt(2 * jnp.asarray(tau)), 0.0)
         drift = jnp.where(first, 0.0, tau)
-        proposed = _mala_proposal(state, xi, drift, sigma)
+        proposed = _mala_proposal(state, xi, drift, sigma, scale)
         new = _state_from(proposed, target)
-        mh_accept, p_accept = _metropolis(key_accept, _mala_log_ratio(state, new, tau))
+        mh_accept, p_accept = _metropolis(key_accept, _mala_log_ratio(state, new, tau, scale))
         ok = _keep_gradient_step(new.logdensity, state.logdensity, monotone)
         accept = jnp.where(noise, mh_accept, ok) | first
         rate = jnp.where(noise, p_accept, ok.astype(p_accept.dtype))

@@ -452,3 +452,118 @@ def test_metropolis_step_rejects_a_non_finite_proposal_and_keeps_the_callers_dat
         assert np.all(np.asarray(x[:, 0]) <= 0), kernel
         assert np.array_equal(np.asarray(aux), np.sign(np.asarray(x[:, 0]))), kernel
         assert 0.05 < float(np.mean(accepted)) < 0.95, kernel
+
+
+# --- the diagonal preconditioner ------------------------------------------------------------------
+
+SCALED_SD = {"x": np.array([1e-2, 1e2]), "b": np.array([1e-3, 1.0, 1e1])}  # a diagonal Gaussian, spreads 1e-3 .. 1e2
+
+
+def scaled_gaussian(p):
+    return sum(-0.5 * jnp.sum(((p[k] - 0.5 * SCALED_SD[k]) / SCALED_SD[k]) ** 2) for k in SCALED_SD)
+
+
+@pytest.mark.parametrize(
+    "make,reference",
+    [
+        (lambda ld, c: samplers.langevin(ld, 0.2, noise=jnp.asarray(True), scale=c), blackjax_mala),
+        (lambda ld, c: samplers.mala(ld, 0.2, scale=c), blackjax_mala),
+        (lambda ld, c: samplers.langevin(ld, 0.2, noise=jnp.asarray(False), scale=c), samplers.gradient_step),
+        (lambda ld, c: samplers.gradient_step(ld, 0.2, scale=c), samplers.gradient_step),
+    ],
+    ids=["langevin-noise", "mala", "langevin-no-noise", "gradient-step"],
+)
+def test_preconditioned_kernels_are_blackjax_mala_in_the_scaled_coordinates(make, reference):
+    """With scales ``c``, MALA on ``p(x)`` (``x' = x + tau c^2 g + sqrt(2 tau) c xi`` and its correction)
+    takes exactly the steps blackjax's MALA takes on ``p(c z)`` in ``z = x / c`` (same keys: the same
+    accept decisions, positions equal to float rounding); the gradient step likewise."""
+    c = samplers.unit_volume_scales(SCALED_SD)
+    assert c is not None and np.prod(np.concatenate([c["x"], c["b"]]).astype(np.float64)) == pytest.approx(1.0, rel=1e-5)
+
+    def in_z(z):
+        return scaled_gaussian({k: z[k] * c[k] for k in z})
+
+    x0 = {
+        k: jnp.asarray(SCALED_SD[k], jnp.float32) * jax.random.normal(jax.random.key(40 + i), (64, len(SCALED_SD[k]))) * 3.0
+        for i, k in enumerate(SCALED_SD)
+    }
+    z0 = {k: x0[k] / c[k] for k in x0}
+    keys = jax.random.split(jax.random.key(41), 64)
+
+    def chains(sampler, init):
+        def chain(p0, k):
+            state = sampler.init(p0)
+            state, info = jax.lax.scan(lambda s, kk: sampler.step(kk, s), state, jax.random.split(k, 30))
+            return state.position, info.is_accepted
+
+        return jax.jit(jax.vmap(chain))(init, keys)
+
+    (x, acc_x), (z, acc_z) = chains(make(scaled_gaussian, c), x0), chains(reference(in_z, 0.2), z0)
+    assert np.array_equal(np.asarray(acc_x), np.asarray(acc_z))
+    for k in x:
+        np.testing.assert_allclose(np.asarray(x[k], np.float64) / c[k], np.asarray(z[k], np.float64), rtol=2e-4, atol=2e-4)
+    assert 0.05 < float(np.mean(np.asarray(acc_x))) <= 1.0
+
+
+def test_preconditioned_mala_log_ratio_is_the_exact_metropolis_hastings_ratio():
+    """One move's log ratio ``log p(x') q(x | x') - log p(x) q(x' | x)`` with ``q(. | x) = N(x + tau C g(x),
+    2 tau C)``, ``C = diag(c^2)``, computed in float64 from scipy's densities (normalising constants
+    included: they cancel only because ``C`` is the same both ways)."""
+    mean, sd = np.array([0.3, -2.0, 40.0]), np.array([0.05, 1.0, 30.0])
+    c = np.array([0.1, 1.0, 10.0])
+    tau = 0.3
+
+    def ld(x):
+        return -0.5 * jnp.sum(((x - mean) / sd) ** 2) - 0.1 * jnp.sum(x**4 / sd**4)  # not Gaussian: a curved drift
+
+    def state(x):
+        value, grad = jax.value_and_grad(ld)(jnp.asarray(x, jnp.float32))
+        return samplers.SamplerState(jnp.asarray(x, jnp.float32), value, grad)
+
+    def exact(x, y):
+        def grad(u):
+            return -(u - mean) / sd**2 - 0.4 * u**3 / sd**4
+
+        def logp(u):
+            return -0.5 * np.sum(((u - mean) / sd) ** 2) - 0.1 * np.sum(u**4 / sd**4)
+
+        cov = np.diag(2 * tau * c**2)
+        forward = stats.multivariate_normal(x + tau * c**2 * grad(x), cov).logpdf(y)
+        backward = stats.multivariate_normal(y + tau * c**2 * grad(y), cov).logpdf(x)
+        return logp(y) + backward - logp(x) - forward
+
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = mean + sd * rng.normal(size=3)
+        y = x + 0.3 * sd * rng.normal(size=3)
+        x, y = x.astype(np.float32).astype(np.float64), y.astype(np.float32).astype(np.float64)
+        got = float(samplers._mala_log_ratio(state(x), state(y), tau, jnp.asarray(c, jnp.float32)))
+        assert got == pytest.approx(exact(x, y), rel=1e-4, abs=1e-3)
+        # without the scale it is a different ratio (the check can tell them apart)
+        assert abs(float(samplers._mala_log_ratio(state(x), state(y), tau)) - exact(x, y)) > 1e-2
+
+
+@pytest.mark.parametrize("kernel,steps,step", [(samplers.mala, 200, 0.3), (samplers.rmh, 500, 0.3)])
+def test_preconditioned_kernels_target_a_diagonal_gaussian_with_spreads_1e4_apart(kernel, steps, step):
+    """With the target's spreads as scales both kernels sample ``N(m, diag(sd^2))``, ``sd`` = 1e-2 .. 1e2,
+    at one tau (mean and covariance within 5 standard errors)."""
+    sd = np.array([1e-2, 1.0, 1e2])
+    mean = 0.7 * sd
+    c = samplers.unit_volume_scales(sd)
+    init = jnp.asarray(sd, jnp.float32) * jax.random.normal(jax.random.key(42), (CHAINS, 3)) * 3.0
+    x, acc = run_chains(kernel, gaussian_logdensity(mean, np.diag(sd**2)), init, jax.random.key(43), steps, step, scale=c)
+    assert 0.2 < float(acc.mean()) < 1.0
+    check_mean_cov(np.asarray(x, np.float64) / sd, mean / sd, np.eye(3))
+
+
+def test_unit_volume_scales():
+    c = samplers.unit_volume_scales({"a": np.array([1e-2, 1.0]), "b": np.array([[1e2]])})
+    assert c["a"].dtype == np.float32 and c["b"].shape == (1, 1)
+    np.testing.assert_allclose(np.concatenate([c["a"], c["b"].ravel()]), [1e-2, 1.0, 1e2], rtol=1e-6)  # geometric mean 1 already
+    np.testing.assert_allclose(samplers.unit_volume_scales(np.array([2.0, 8.0])), [0.5, 2.0], rtol=1e-6)
+    assert samplers.unit_volume_scales({"a": np.full(3, 0.3), "b": np.array(0.3)}) is None  # all equal: the identity
+    for bad in (np.array([1.0, 0.0]), np.array([1.0, np.inf]), np.array([-1.0, 1.0])):
+        with pytest.raises(ValueError, match="finite and > 0"):
+            samplers.unit_volume_scales(bad)
+    with pytest.raises(ValueError, match="pcn"):
+        samplers.metropolis_step("pcn", lambda p: (None, None), 0.1, scale=np.ones(2))
