@@ -46,6 +46,16 @@ def test_every_config_field_round_trips_through_set_from_the_runconfig_defaults(
     assert RunConfig().replace(**parse_sets(args.set)) == RunConfig()
 
 
+def test_paper_settings_name_runconfig_fields_whose_defaults_are_the_toolkits():
+    """Each of the toolkit's additions to Algorithm 1 is one RunConfig field, on by default (its default is
+    not the paper's value) and turned off by ``paper_settings()``, which the scripts' paper variant passes on."""
+    defaults, paper = config.config_defaults(), config.paper_settings()
+    assert set(paper) <= set(defaults)
+    assert {"repair_objective", "select", "adapt_step_size", "quench_monotone", "design_preconditioner"} == set(paper)
+    assert all(defaults[k] != v for k, v in paper.items()), {k: (defaults[k], v) for k, v in paper.items()}
+    assert RunConfig().replace(**{k: str(v).lower() for k, v in paper.items()}) == RunConfig(**paper)  # as --set strings
+
+
 def test_a_scenario_config_is_the_runconfig_defaults_plus_its_own_values_plus_set():
     from mjx_robust import scenarios
 

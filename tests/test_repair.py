@@ -1,4 +1,5 @@
-"""How the repair aims: validation selection, the robust objective, step-size adaptation, monotone quenching."""
+"""How the repair aims: validation selection, the robust objective, step-size adaptation, monotone quenching,
+the design preconditioner."""
 
 import jax
 import jax.numpy as jnp
@@ -131,8 +132,90 @@ def test_quench_rounds_cannot_make_the_tempered_posterior_worse():
 
 def test_paper_settings_reproduce_the_plain_algorithm():
     cfg = mr.RunConfig(**paper_settings())
-    assert (cfg.repair_objective, cfg.select, cfg.adapt_step_size, cfg.quench_monotone) == ("paper", "posterior", "none", False)
+    assert (cfg.repair_objective, cfg.select, cfg.adapt_step_size, cfg.quench_monotone, cfg.design_preconditioner) == (
+        "paper",
+        "posterior",
+        "none",
+        False,
+        "none",
+    )
+    assert mr.RunConfig().design_preconditioner == "prior"
+    with pytest.raises(mr.errors.ConfigError, match="design_preconditioner"):
+        mr.RunConfig(design_preconditioner="adam")
     assert mr.RunConfig(adapt_step_size=True).adapt_step_size == "both"
     assert mr.RunConfig().replace(adapt_step_size="false").adapt_step_size == "none"
     with pytest.raises(mr.errors.ConfigError, match="select"):
         mr.RunConfig(select="best")
+
+
+# --- the design preconditioner ---------------------------------------------------------------------
+
+WIDTHS = np.array([1e-2, 1e2])  # two design coordinates whose prior widths differ by 1e4
+TARGET = 0.9  # J is least at 0.9 of each coordinate's range
+
+
+def _two_scale_problem():
+    """J = sum(((x - 0.9 w) / w)^2) on the box [0, w]: the same bowl in each coordinate's own units."""
+    return mr.Problem(
+        cost=lambda x, y: jnp.sum(((x - TARGET * WIDTHS) / WIDTHS) ** 2) + 0.1 * jnp.sum(y**2),
+        design_prior=mr.priors.SmoothUniform(np.zeros(2), WIDTHS),
+        failure_prior=mr.priors.Normal(0.0, 1.0, (1,)),
+        failure_level=0.5,
+    )
+
+
+@pytest.mark.parametrize("method", ["mala", "dr"])
+def test_the_preconditioner_moves_a_coordinate_whose_prior_is_1e4_times_wider(method):
+    """One tau for both coordinates is held down by the narrow one (MALA adapts it to ~1e-6, DR's monotone
+    steps halve it): the wide coordinate stays where the prior put it. Scaled by the prior's spreads both
+    coordinates reach the bowl's bottom in 5 rounds (every chain's final position, in units of the width)."""
+    failures = jax.random.normal(jax.random.key(1), (4, 1))
+    base = dict(rounds=5, substeps=10, n_designs=16, test_samples=8, validation_samples=16, repair_prior_samples=4, method=method)
+    runs = {
+        pre: mr.repair_design(_two_scale_problem(), failures, jax.random.key(0), design_preconditioner=pre, **base)
+        for pre in ("none", "prior")
+    }
+    start = np.asarray(runs["none"].initial_designs) / WIDTHS
+    assert np.array_equal(start, np.asarray(runs["prior"].initial_designs) / WIDTHS)
+    assert np.mean(np.abs(start[:, 1] - TARGET)) > 0.2  # the prior's draws start far from the bottom
+    off, on = (np.asarray(runs[pre].designs) / WIDTHS for pre in ("none", "prior"))
+    # without: the wide coordinate stays put (median move < 1e-3 widths) and away from the bottom
+    assert np.median(np.abs(off[:, 1] - start[:, 1])) < 1e-3
+    assert np.mean(np.abs(off[:, 1] - TARGET)) > 0.2
+    # with: both coordinates at the bottom. MALA samples a posterior of sd ~0.1 widths around it, so
+    # the mean of 16 chains is within 0.1 (4 standard errors); DR's gradient steps converge to it
+    for i in range(2):
+        assert abs(np.mean(on[:, i]) - TARGET) < 0.1, (i, on[:, i])
+    assert np.mean(np.abs(on[:, 1] - TARGET)) < 0.5 * np.mean(np.abs(start[:, 1] - TARGET))
+
+
+def test_prior_coordinate_scales_are_the_priors_standard_deviations():
+    from mjx_robust.priors import SCALE_SAMPLES, coordinate_scales
+
+    np.testing.assert_allclose(coordinate_scales(mr.priors.Normal(1.0, [0.5, 2.0])), [0.5, 2.0])
+    np.testing.assert_allclose(coordinate_scales(mr.priors.SmoothUniform([0.0, -1.0], [1.0, 1.0])), np.array([1.0, 2.0]) / np.sqrt(12))
+    joint = coordinate_scales(mr.priors.Joint({"a": mr.priors.Normal(0.0, 3.0, (2,)), "b": mr.priors.SmoothUniform(0.0, 12**0.5, ())}))
+    assert set(joint) == {"a", "b"} and joint["a"].shape == (2,) and joint["b"].shape == ()
+    np.testing.assert_allclose(joint["a"], [3.0, 3.0])
+    np.testing.assert_allclose(joint["b"], 1.0, rtol=1e-6)
+
+    class Exponential:  # a user's prior without coordinate_scales(): the spread of its samples
+        def sample(self, key):
+            return jnp.stack([jax.random.exponential(key), 0.01 * jax.random.normal(key)])
+
+        def log_prob(self, x):
+            return -x[0] - 0.5 * (x[1] / 0.01) ** 2
+
+    # the standard deviation of SCALE_SAMPLES draws, within 5 standard errors: relative error sqrt(2 / n) for
+    # the exponential (kurtosis 9), sqrt(1 / (2 n)) for the normal
+    np.testing.assert_allclose(coordinate_scales(Exponential()), [1.0, 0.01], rtol=5 * np.sqrt(2 / SCALE_SAMPLES))
+
+    class Pinned(Exponential):  # its second coordinate never varies: no scale to step by
+        def sample(self, key):
+            return jnp.stack([jax.random.exponential(key), jnp.float32(0.0)])
+
+    problem = mr.Problem(cost=lambda x, y: jnp.sum(x) * jnp.sum(y), design_prior=Pinned(), failure_prior=mr.priors.Normal(0.0, 1.0, (1,)))
+    with pytest.raises(mr.errors.ProblemError, match="design_preconditioner=none"):
+        Engine(problem, mr.RunConfig())
+    assert Engine(problem, mr.RunConfig(design_preconditioner="none")).design_scale is None
+    assert Engine(problem, mr.RunConfig(method="dr"), mode="predict", designs=jnp.zeros((1, 2))).design_scale is None  # no design chains
