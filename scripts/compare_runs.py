@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 #: Keys whose values may differ between two runs of the same computation.
-VOLATILE = ("time", "elapsed", "seconds", "started", "finished", "created", "written", "version", "host", "python", "jax", "platform")
+VOLATILE = ("time", "elapsed", "seconds", "started", "finished", "created", "written", "version", "host", "python", "jax", "platform", "phases", "compilation_cache")
 
 
 def _volatile(key: str) -> bool:

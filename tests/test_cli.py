@@ -18,7 +18,7 @@ from mjx_robust.recording import entity_paths
 from mjx_robust.stress import stress_costs, stress_test, wilson_interval
 
 SMOKE = ["--set", "rounds=3", "--set", "substeps=3", "--set", "n_designs=3", "--set", "n_failures=3", "--set", "test_samples=8"]
-VOLATILE = {"wall_time_s", "main_wall_time_s", "resumed_at_round", "device"}
+VOLATILE = {"wall_time_s", "main_wall_time_s", "resumed_at_round", "device", "phases", "compilation_cache"}
 
 
 def cli(*args):

@@ -1021,6 +1021,9 @@ def test_h11_output_that_cannot_encode_a_character_degrades_to_escapes(tmp_path)
         text = {name: wrapper.buffer.getvalue().decode("ascii") for name, wrapper in streams.items()}
         assert rc == code, (rc, text)
         lines = [line for line in text[stream].splitlines() if line.strip()]
+        if argv[0] == "run":  # the result's line, then the line of where the time went
+            assert len(lines) == 2 and lines[1].startswith("time: "), text
+            lines = lines[:1]
         assert len(lines) == 1 and escape in lines[0], text
         line = lines[0][len("mjx-robust: error: ") :] if rc else lines[0].split(";")[0] + " ... -> " + lines[0].rsplit(" -> ", 1)[-1]
         case = f"ASCII-only stdout and stderr; {argv[0]} of a non-ASCII folder name"

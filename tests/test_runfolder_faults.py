@@ -28,7 +28,7 @@ from mjx_robust import runfolder as io
 from mjx_robust.cli import main
 from mjx_robust.recording import entity_paths
 
-VOLATILE = {"wall_time_s", "main_wall_time_s", "resumed_at_round", "device"}
+VOLATILE = {"wall_time_s", "main_wall_time_s", "resumed_at_round", "device", "phases", "compilation_cache"}
 FINISHED_FILES = ("run.json", "history.npz", "populations.npz", "summary.json", "stress_test.json", "failures.rrd")
 INTERRUPTED_FILES = ("run.json", "checkpoint.npz", "rounds.jsonl")
 DAMAGES = ("truncate", "flip", "delete", "unreadable")
@@ -91,7 +91,7 @@ def _strip(d: dict) -> dict:
 
 def _stress_view(path: Path) -> dict:
     """The stress test's results without its timings and device (top level and the failure-mode pass)."""
-    view = {k: v for k, v in io.read_json(path).items() if k not in ("wall_time_s", "device")}
+    view = {k: v for k, v in io.read_json(path).items() if k not in ("wall_time_s", "device", "phases")}
     if isinstance(view.get("failure_modes"), dict):
         view["failure_modes"] = {k: v for k, v in view["failure_modes"].items() if k != "wall_time_s"}
     return view
