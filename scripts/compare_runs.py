@@ -19,7 +19,22 @@ from pathlib import Path
 import numpy as np
 
 #: Keys whose values may differ between two runs of the same computation.
-VOLATILE = ("time", "elapsed", "seconds", "started", "finished", "created", "written", "version", "host", "python", "jax", "platform", "phases", "compilation_cache")
+VOLATILE = (
+    "time",
+    "elapsed",
+    "seconds",
+    "started",
+    "finished",
+    "created",
+    "written",
+    "version",
+    "host",
+    "python",
+    "jax",
+    "platform",
+    "phases",
+    "compilation_cache",
+)
 
 
 def _volatile(key: str) -> bool:
