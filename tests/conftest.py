@@ -1,4 +1,4 @@
-"""Shared test settings: CPU only, no rerun analytics, quiet logs."""
+"""Shared test settings: CPU only, no rerun analytics, quiet logs, one XLA compilation cache for the run."""
 
 import os
 
@@ -9,6 +9,58 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 from mjx_robust import xla_cpu  # noqa: E402  (imports no JAX backend)
 
 xla_cpu.apply()
+
+# --- one persistent XLA compilation cache for the whole run ------------------------------------------
+# Many tests build the same small programs again (every CLI command of a tiny run compiles its round
+# function anew, subprocesses start from nothing): with one on-disk cache they compile once per run.
+# MJX_ROBUST_CACHE_DIR is the library's own cache setting (a folder, or "off"); when it is not set,
+# the run gets a temporary folder, removed at its end. The same folder is given to JAX directly
+# (jax.config and JAX_* variables, which subprocesses inherit), whatever the library does with it.
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+
+_CACHE_ENV = "MJX_ROBUST_CACHE_DIR"
+_OWN_CACHE: list[str] = []  # the temporary folder this run made (removed at its end)
+
+
+def _session_cache_dir() -> str | None:
+    """The folder of the run's XLA cache (None: the cache is off); made here unless the user chose one."""
+    chosen = os.environ.get(_CACHE_ENV, "").strip()
+    if chosen.lower() == "off":
+        return None
+    if chosen:
+        os.makedirs(chosen, exist_ok=True)
+        return chosen
+    folder = tempfile.mkdtemp(prefix="mjx_robust_test_xla_")
+    _OWN_CACHE.append(folder)
+    os.environ[_CACHE_ENV] = folder
+    return folder
+
+
+def pytest_configure(config):
+    folder = _session_cache_dir()
+    if folder is None:
+        return
+    # every program, however quick to compile (the defaults skip those under 1 s and small ones)
+    settings = {
+        "jax_compilation_cache_dir": folder,
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
+    for name, value in settings.items():
+        os.environ[name.upper()] = str(value)  # subprocesses (JAX reads JAX_* at import)
+    import jax
+
+    for name, value in settings.items():
+        jax.config.update(name, value)
+
+
+def pytest_unconfigure(config):
+    for folder in _OWN_CACHE:
+        shutil.rmtree(folder, ignore_errors=True)
+    if _OWN_CACHE:
+        os.environ.pop(_CACHE_ENV, None)
+    _OWN_CACHE.clear()
 
 
 # --- one small finished run of toy-gaussian, shared by the run-folder tests (copy it before changing it) ---
@@ -59,26 +111,10 @@ def interrupted_run(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def xla_cache(tmp_path_factory):
-    """A persistent XLA compilation cache in a temporary folder, for one module: tests that run the
-    same tiny scenario through the CLI many times compile each program once. Restored afterwards."""
+def xla_cache():
+    """The session's persistent XLA compilation cache (see :func:`pytest_configure`), asked for by name
+    by modules that run the same tiny scenario through the CLI many times: with it, each program
+    compiles once. Kept as a fixture so that such a module still says what it relies on."""
     import jax
 
-    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs", "jax_persistent_cache_min_entry_size_bytes")
-    before = {name: getattr(jax.config, name) for name in names}
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    _reset_compilation_cache()  # JAX decides once per process whether the cache is used: ask again
-    yield
-    for name, value in before.items():
-        jax.config.update(name, value)
-    _reset_compilation_cache()
-
-
-def _reset_compilation_cache() -> None:
-    try:
-        from jax._src import compilation_cache
-    except ImportError:  # pragma: no cover - a JAX without it: the tests only run slower
-        return
-    getattr(compilation_cache, "reset_cache", lambda: None)()
+    yield jax.config.jax_compilation_cache_dir

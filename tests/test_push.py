@@ -194,24 +194,31 @@ def test_cost_gradients_are_finite_for_random_objects_and_policies(cost_grads):
 def test_host_lanes_chunking_keeps_rows_and_tangents_are_linear(setup, cost_grads):
     """The host call's chunking (64 lanes, last chunk padded) returns each row's own result.
 
-    The same 4 (plan, object) rows alone and repeated 17 times (68 rows: two chunks, the second
-    padded) give the same outcomes and tangents, in the caller's shape; doubling a direction
-    doubles the tangent (forward mode is linear). Uses the lanes the cost's gradient compiled.
+    The same 4 (plan, object) rows repeated 17 times (68 rows: a full chunk and a padded one, in
+    two calls of the compiled lanes) give the same outcomes and tangents wherever they fall: at the
+    start and the end of the first chunk and in the padded chunk, in the caller's shape; doubling a
+    direction doubles the tangent (forward mode is linear). Uses the lanes the cost's gradient
+    compiled.
     """
     ep = setup.episode
     assert ep.uses_host_call()  # CPU: the episode is one separately compiled function
+    assert ep.scene.config.physics_chunk == 64
     rng = np.random.default_rng(0)
     dirs = rng.normal(size=CASES.shape).astype(np.float32)
-    v1, t1 = ep.host_lanes(CASES, dirs)
     big_in = np.broadcast_to(CASES, (17, *CASES.shape))
     big_dir = np.broadcast_to(dirs, (17, *CASES.shape)).copy()
-    big_dir[16] *= 2.0
+    big_dir[8] *= 2.0  # rows 32-35, inside the first chunk
+    big_dir[16] *= -1.0  # rows 64-67: the padded chunk
     v2, t2 = ep.host_lanes(big_in, big_dir)
-    assert v1.shape == t1.shape == (4, 2) and v2.shape == t2.shape == (17, 4, 2)
-    np.testing.assert_allclose(v2[0], v1, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(v2[16], v1, rtol=1e-5, atol=1e-6)  # rows 64-67: the padded chunk
-    np.testing.assert_allclose(t2[0], t1, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(t2[16], 2.0 * t1, rtol=1e-4, atol=1e-6)
+    assert v2.shape == t2.shape == (17, 4, 2)
+    v1, t1 = v2[0], t2[0]
+    for k in (15, 16):  # rows 60-63 (the end of the first chunk) and 64-67 (the padded chunk)
+        np.testing.assert_allclose(v2[k], v1, rtol=1e-5, atol=1e-6, err_msg=f"rows {4 * k}-{4 * k + 3}")
+    np.testing.assert_allclose(v2[8], v1, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(t2[15], t1, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(t2[16], -t1, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(t2[8], 2.0 * t1, rtol=1e-4, atol=1e-6)
+    assert np.any(np.abs(t1) > 1e-6)  # a tangent that is all zeros would pass the linearity checks
 
 
 def _theil_sen(x, y):
