@@ -58,9 +58,12 @@ SCENARIOS = [
             "validation_samples": 256,
         },
         record="mjx_robust.systems.f16.record:record",
+        # smoke: the quench round makes it the run tests/test_compiles.py counts compiles of (the
+        # compilation cache then serves that test the round this run compiled)
         smoke={
             "horizon_s": 1.0,
             "rounds": 3,
+            "quench_rounds": 1,
             "substeps": 2,
             "n_designs": 2,
             "n_failures": 2,

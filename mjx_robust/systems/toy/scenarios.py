@@ -26,8 +26,11 @@ SCENARIOS = [
             "quench_rounds": 0,
         },
         record="mjx_robust.systems.toy.record:record",
+        # smoke: the quench round makes it the run tests/test_compiles.py counts compiles of (the
+        # compilation cache then serves that test the round this run compiled)
         smoke={
             "rounds": 3,
+            "quench_rounds": 1,
             "substeps": 3,
             "n_designs": 4,
             "n_failures": 4,
