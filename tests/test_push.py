@@ -3,7 +3,9 @@
 Compile budget: two compiled MJX functions for the whole module (a batched forward rollout
 that keeps the trajectory, and the episode's lanes of value and tangent that the cost's
 gradient calls on CPU, ``scene.physics_call``), each compiled once. The episode used here lasts
-2 s (200 steps of 10 ms) so that the rollout comparison covers 200 steps.
+2 s (200 steps of 10 ms) so that the rollout comparison covers 200 steps. The host call runs its
+lanes in chunks of 8 here (the scenario's 64 would pad the chunking test's 12 rows to 128 lanes of
+200-step episodes; the chunk size only sets the batch of one call).
 """
 
 from __future__ import annotations
@@ -30,9 +32,10 @@ from mjx_robust.systems.push.scenarios import make_problem, make_push  # noqa: E
 from mjx_robust.systems.push.scene import ObjectParams  # noqa: E402
 from mjx_robust.systems.push.validate import batched_episode  # noqa: E402
 
-# a 2 s episode: descend 0.3 s, push 0.5 s, coast 1.2 s -> 200 steps
-PARAMS = {"t_descend": 0.3, "t_push": 0.5, "t_coast": 1.2}
+# a 2 s episode: descend 0.3 s, push 0.5 s, coast 1.2 s -> 200 steps; the host call's chunk: 8 lanes
+PARAMS = {"t_descend": 0.3, "t_push": 0.5, "t_coast": 1.2, "physics_chunk": 8}
 N_STEPS = 200
+CHUNK = PARAMS["physics_chunk"]
 
 # (z, F) plans and (h, r, m, mu, h_com) objects: a clean push, a weak push, a high hard push on a
 # tall heavy high-friction object (tips), and a push above the top (misses)
@@ -192,33 +195,29 @@ def test_cost_gradients_are_finite_for_random_objects_and_policies(cost_grads):
 
 
 def test_host_lanes_chunking_keeps_rows_and_tangents_are_linear(setup, cost_grads):
-    """The host call's chunking (64 lanes, last chunk padded) returns each row's own result.
+    """The host call's chunking (``physics_chunk`` lanes, last chunk padded) returns each row's own result.
 
-    The same 4 (plan, object) rows repeated 17 times (68 rows: a full chunk and a padded one, in
-    two calls of the compiled lanes) give the same outcomes and tangents wherever they fall: at the
-    start and the end of the first chunk and in the padded chunk, in the caller's shape; doubling a
-    direction doubles the tangent (forward mode is linear). Uses the lanes the cost's gradient
-    compiled.
+    The same 4 (plan, object) rows repeated 3 times (12 rows: a full chunk of 8 and a padded one,
+    in two calls of the compiled lanes) give the same outcomes and tangents wherever they fall: at
+    the start and the end of the first chunk and in the padded chunk, in the caller's shape;
+    doubling or negating a direction does the same to the tangent (forward mode is linear). Uses
+    the lanes the cost's gradient compiled.
     """
     ep = setup.episode
     assert ep.uses_host_call()  # CPU: the episode is one separately compiled function
-    assert ep.scene.config.physics_chunk == 64
+    assert ep.scene.config.physics_chunk == CHUNK == 2 * len(CASES)
     rng = np.random.default_rng(0)
     dirs = rng.normal(size=CASES.shape).astype(np.float32)
-    big_in = np.broadcast_to(CASES, (17, *CASES.shape))
-    big_dir = np.broadcast_to(dirs, (17, *CASES.shape)).copy()
-    big_dir[8] *= 2.0  # rows 32-35, inside the first chunk
-    big_dir[16] *= -1.0  # rows 64-67: the padded chunk
-    v2, t2 = ep.host_lanes(big_in, big_dir)
-    assert v2.shape == t2.shape == (17, 4, 2)
-    v1, t1 = v2[0], t2[0]
-    for k in (15, 16):  # rows 60-63 (the end of the first chunk) and 64-67 (the padded chunk)
-        np.testing.assert_allclose(v2[k], v1, rtol=1e-5, atol=1e-6, err_msg=f"rows {4 * k}-{4 * k + 3}")
-    np.testing.assert_allclose(v2[8], v1, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(t2[15], t1, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(t2[16], -t1, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(t2[8], 2.0 * t1, rtol=1e-4, atol=1e-6)
-    assert np.any(np.abs(t1) > 1e-6)  # a tangent that is all zeros would pass the linearity checks
+    big_in = np.broadcast_to(CASES, (3, *CASES.shape))
+    big_dir = np.broadcast_to(dirs, (3, *CASES.shape)).copy()
+    big_dir[1] *= 2.0  # rows 4-7: the end of the first chunk
+    big_dir[2] *= -1.0  # rows 8-11: the padded chunk
+    v, t = ep.host_lanes(big_in, big_dir)
+    assert v.shape == t.shape == (3, 4, 2)
+    for k, scale in ((1, 2.0), (2, -1.0)):
+        np.testing.assert_allclose(v[k], v[0], rtol=1e-5, atol=1e-6, err_msg=f"outcomes of rows {4 * k}-{4 * k + 3}")
+        np.testing.assert_allclose(t[k], scale * t[0], rtol=1e-4, atol=1e-6, err_msg=f"tangents of rows {4 * k}-{4 * k + 3}")
+    assert np.any(np.abs(t[0]) > 1e-6)  # a tangent that is all zeros would pass the linearity checks
 
 
 def _theil_sen(x, y):
