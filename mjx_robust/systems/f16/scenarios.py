@@ -59,6 +59,8 @@ SCENARIOS = [
             "validation_samples": 256,
         },
         record="mjx_robust.systems.f16.record:record",
-        smoke={**SMOKE_RUN, "horizon_s": 1.0, "before_rounds": 1},
+        # smoke: the quench round makes it the run tests/test_compiles.py counts compiles of (the
+        # compilation cache then serves that test the round this run compiled)
+        smoke={**SMOKE_RUN, "horizon_s": 1.0, "quench_rounds": 1, "before_rounds": 1},
     )
 ]
