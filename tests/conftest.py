@@ -112,7 +112,7 @@ def interrupted_run(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def xla_cache():
-    """The session's persistent XLA compilation cache (see :func:`pytest_configure`), asked for by name
+    """The test run's persistent XLA compilation cache (see :func:`pytest_configure`), asked for by name
     by modules that run the same tiny scenario through the CLI many times: with it, each program
     compiles once. Kept as a fixture so that such a module still says what it relies on."""
     import jax
