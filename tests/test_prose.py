@@ -172,16 +172,9 @@ def test_every_cited_repository_path_exists():
 
 
 def test_the_patterns_catch_what_they_are_for():
-    # each pattern fires on a sentence of the kind it is for, and not on the legitimate neighbours
-    bad = [
-        "the session's whole GPU budget went to two calls",
-        "Run folders under hostile conditions (issue 25)",
-        "shared with the lead and other helpers",
-        'run(command="bash x.sh", carry=[".whl"])',
-        "the device tool's CUDA image",
-        "no device time left",
-        "fixed in #17",
-    ]
+    # each pattern fires on a bare example of the words it is for (no sentence about how anything was
+    # made: the examples are the patterns' own targets), and not on the legitimate neighbours
+    bad = ["session", "issue 25", "ticket", "#17", "the lead", "other helpers", "carry=[", "device tool", "device time"]
     good = [
         '@pytest.fixture(scope="session")',
         "subprocess.Popen(cmd, start_new_session=True)",
