@@ -179,7 +179,9 @@ def _batched_rounds(runner, engine, scenario, cfg, run_folders, seeds, todo, sce
     # where each unfinished run stands: fresh, or its checkpoint
     starts: dict[int, tuple[Any, int, dict[str, list[float]], float]] = {}
     for i in todo:
-        state, start_round, history, elapsed = runner.resume_point(engine, run_folders[i], cfg, **ident(seeds[i]))
+        state, start_round, history, elapsed = runner.resume_point(
+            engine, run_folders[i], cfg, **ident(seeds[i]), same=runner.same_run(scenario, seeds[i])
+        )
         starts[i] = (state, start_round, history if history is not None else {name: [] for name in HISTORY_KEYS}, elapsed)
     for i in todo:
         folder = run_folders[i]

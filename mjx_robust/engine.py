@@ -258,11 +258,20 @@ class Engine:
             "validation": sample_n(self.problem.failure_prior, jax.random.fold_in(key, VALIDATION_SALT), n_val),
         }
 
+    def _sets(self, key: jax.Array) -> tuple[dict[str, PyTree], PyTree, PyTree]:
+        """The run's prior draws (one execution of ``self._draws``) and its test and validation sets, placed."""
+        draws = self._draws(key)
+        return draws, sharding.put_replicated(draws["test"], self.mesh), sharding.put_replicated(draws["validation"], self.mesh)
+
     def init(self, key: jax.Array) -> EngineState:
         """Initial populations (prior samples unless given), step sizes, the standardising
         scales of the robust objective and the initial kept design (round 0)."""
+        return self._init(key)[0]
+
+    def _init(self, key: jax.Array) -> tuple[EngineState, PyTree, PyTree]:
+        """:meth:`init`, with the test and validation sets drawn beside it."""
         cfg = self.config
-        draws = self._draws(key)
+        draws, test_ys, val_ys = self._sets(key)
         designs = self._given_designs
         if designs is None:
             designs = draws["designs"]
@@ -283,10 +292,10 @@ class Engine:
                 scales=np.ones(2, np.float32),
             )
         )
-        scales, kept, score, best = self._initial_fn(state.designs, state.failures, self.test_set(key), self.validation_set(key))
+        scales, kept, score, best = self._initial_fn(state.designs, state.failures, test_ys, val_ys)
         # the compiled function's outputs are already on the mesh (placing them again would fetch
         # arrays that span other processes' devices)
-        return state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best)
+        return state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best), test_ys, val_ys
 
     def _initial_extras(self, designs, failures, test_ys, val_ys):
         """(scales, kept design, its score, its index) of the initial population.
@@ -363,11 +372,11 @@ class Engine:
         return jax.tree.map(lambda leaf: jax.lax.with_sharding_constraint(leaf, spec), tree)
 
     def test_set(self, key: jax.Array) -> PyTree:
-        return sharding.put_replicated(self._draws(key)["test"], self.mesh)
+        return self._sets(key)[1]
 
     def validation_set(self, key: jax.Array) -> PyTree:
         """The held-out prior samples on which select=validation picks the returned design (fixed per run)."""
-        return sharding.put_replicated(self._draws(key)["validation"], self.mesh)
+        return self._sets(key)[2]
 
     # -- log-densities -----------------------------------------------------------
     def _cost(self, x, y):
@@ -448,6 +457,23 @@ class Engine:
 
     def _adapts(self, population: str) -> bool:
         return self.config.adapt_step_size in ("both", population)
+
+    def _advance_unless_frozen(self, kernels, kernel_index, logdensity_fn, positions, key, step_size, adapt: bool, scale=None):
+        """:meth:`_advance`, or, where ``kernel_index`` is the frozen index (``len(kernels)``), the
+        positions and step size unchanged with non-finite log-densities and NaN diagnostics. Both are
+        branches of one ``lax.cond``: the round compiles once whichever a call takes."""
+        n = _leading(positions)
+
+        def move(positions, step_size):
+            index = jnp.minimum(kernel_index, len(kernels) - 1)
+            return self._advance(kernels, index, logdensity_fn, positions, key, step_size, adapt, scale)
+
+        def hold(positions, step_size):
+            nan = jnp.full((n,), jnp.nan, jnp.float32)
+            return positions, jnp.full((n,), -jnp.inf, jnp.float32), nan, nan, step_size
+
+        frozen = jnp.asarray(kernel_index) >= len(kernels)
+        return jax.lax.cond(frozen, hold, move, positions, step_size)
 
     def _advance(self, kernels, kernel_index, logdensity_fn, positions, key, step_size, adapt: bool, scale: PyTree | None = None):
         """M steps of the round's kernel for every chain; returns positions, final log-densities,
@@ -554,7 +580,6 @@ class Engine:
         designs, failures = state.designs, state.failures
         nan = jnp.full((), jnp.nan, jnp.float32)
         step_x, step_y = state.step_size_design, state.step_size_failure
-        n_x, n_y = _leading(designs), _leading(failures)
         x_frozen = jnp.asarray(design_kernel) >= len(self._design_kernels)
 
         # 1. repair against the current failures (and, robust, fresh prior samples)
@@ -562,22 +587,9 @@ class Engine:
         if self._design_kernels:
             # the chains' final log-densities are the tempered posterior of the final designs
             # (non-finite values already -inf): no second evaluation
-            def move_designs(designs, step_x):
-                return self._advance(
-                    self._design_kernels,
-                    jnp.minimum(design_kernel, len(self._design_kernels) - 1),
-                    repair_ld,
-                    designs,
-                    k_design,
-                    step_x,
-                    self._adapts("design"),
-                    self.design_scale,
-                )
-
-            def hold_designs(designs, step_x):
-                return designs, jnp.full((n_x,), -jnp.inf, jnp.float32), jnp.full((n_x,), jnp.nan), jnp.full((n_x,), jnp.nan), step_x
-
-            designs, x_logp, x_acc, x_gnorm, step_x = jax.lax.cond(x_frozen, hold_designs, move_designs, designs, step_x)
+            designs, x_logp, x_acc, x_gnorm, step_x = self._advance_unless_frozen(
+                self._design_kernels, design_kernel, repair_ld, designs, k_design, step_x, self._adapts("design"), self.design_scale
+            )
             x_acc_mean = jnp.mean(x_acc)
         else:
             x_acc_mean, x_gnorm = nan, jnp.full((1,), jnp.nan)
@@ -611,23 +623,9 @@ class Engine:
         # 2. predict against the updated designs
         predict_ld = self.predict_logdensity(designs, lam)
         if self._failure_kernels:
-            y_frozen = jnp.asarray(failure_kernel) >= len(self._failure_kernels)
-
-            def move_failures(failures, step_y):
-                return self._advance(
-                    self._failure_kernels,
-                    jnp.minimum(failure_kernel, len(self._failure_kernels) - 1),
-                    predict_ld,
-                    failures,
-                    k_failure,
-                    step_y,
-                    self._adapts("failure"),
-                )
-
-            def hold_failures(failures, step_y):
-                return failures, jnp.full((n_y,), jnp.nan, jnp.float32), jnp.full((n_y,), jnp.nan), jnp.full((n_y,), jnp.nan), step_y
-
-            failures, y_logp, y_acc, y_gnorm, step_y = jax.lax.cond(y_frozen, hold_failures, move_failures, failures, step_y)
+            failures, y_logp, y_acc, y_gnorm, step_y = self._advance_unless_frozen(
+                self._failure_kernels, failure_kernel, predict_ld, failures, k_failure, step_y, self._adapts("failure")
+            )
             y_acc_mean = jnp.mean(y_acc)
         else:
             y_acc_mean, y_gnorm = nan, jnp.full((1,), jnp.nan)
@@ -732,10 +730,8 @@ class Engine:
         Pass the ``state`` and ``history`` of a checkpoint to resume: the result is the
         one an uninterrupted run gives.
         """
-        initial = self.init(key)
+        initial, test_ys, val_ys = self._init(key)
         state = initial if state is None else self.place(state)
-        test_ys = self.test_set(key)
-        val_ys = self.validation_set(key)
         hist: dict[str, list[float]] = {name: list(history.get(name, [])) if history else [] for name in HISTORY_KEYS}
         # Round k+1 is dispatched before round k's history row is read back and its callback
         # (the checkpoint) runs, so the host's work overlaps the next round's computation.
@@ -805,7 +801,8 @@ class Engine:
 
     def final_costs(self, state: EngineState, key: jax.Array) -> np.ndarray:
         """The kept design's cost on each of ``state``'s failures, through the compiled round (no new compile)."""
-        out = self._frozen_outputs(self.place(state), key, self.test_set(key), self.validation_set(key))
+        _, test_ys, val_ys = self._sets(key)
+        out = self._frozen_outputs(self.place(state), key, test_ys, val_ys)
         return np.asarray(sharding.to_host(out["kept_failure_costs"]), dtype=np.float64)
 
     def predict_for(self, design: PyTree, key: jax.Array, rounds: int, *, state: EngineState | None = None) -> tuple[PyTree, np.ndarray]:
@@ -828,7 +825,8 @@ class Engine:
         design_plan, failure_plan = _kernel_plan(own, "predict")
         lambdas = tempering_schedule(rounds, own.tempering)
         n_x = self.config.n_designs if self._given_designs is None else _leading(self._given_designs)
-        failures = self._draws(key)["failures"]
+        draws, test_ys, val_ys = self._sets(key)
+        failures = draws["failures"]
         designs = jax.tree.map(
             lambda leaf: np.broadcast_to(np.asarray(leaf)[None], (n_x, *np.shape(leaf))), design
         )  # on the host: no compile
@@ -846,7 +844,6 @@ class Engine:
                 scales=scales,
             )
         )
-        test_ys, val_ys = self.test_set(key), self.validation_set(key)
         outputs = None
         for k in range(rounds):
             inputs = self.round_inputs(key, k, plans=(("none",) * rounds, failure_plan), lambdas=lambdas)

@@ -55,7 +55,7 @@ import tempfile
 import threading
 import zipfile
 import zlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -829,14 +829,17 @@ class RunFolder:
         n_failures: int | None = None,
         rounds: int | None = None,
         identity: str | None = None,
+        same_run: Callable[[Mapping[str, Any]], bool] | None = None,
     ) -> tuple[dict[str, Any], int, dict[str, list[float]], float]:
         """``(state values, next_round, history, elapsed)`` of the last checkpoint, checked against
         ``problem``'s priors (and, when given, the population sizes, the number of rounds and the run's
         ``identity``: a checkpoint of another run is refused). The state values are :func:`state_values`
-        of the engine state's ``fields``; :meth:`mjx_robust.engine.Engine.restore` builds the state."""
+        of the engine state's ``fields``; :meth:`mjx_robust.engine.Engine.restore` builds the state.
+        ``same_run(stored identity, parsed)``: whether a stored identity that differs from ``identity`` as
+        text is still this run (the runner's rule for settings spelled or added differently)."""
         ck = read_npz(self.checkpoint)
         if identity is not None:
-            check_identity(ck, identity, self.checkpoint)
+            check_identity(ck, identity, self.checkpoint, same_run)
         for key in ("next_round", "elapsed"):
             if key not in ck:
                 raise RunDirError(f"{self.checkpoint} lacks {key!r}: not a checkpoint of this version")
@@ -981,9 +984,12 @@ def state_values(
     return values
 
 
-def check_identity(arrays: Mapping[str, np.ndarray], identity: str, where: Path) -> None:
+def check_identity(
+    arrays: Mapping[str, np.ndarray], identity: str, where: Path, same_run: Callable[[Mapping[str, Any]], bool] | None = None
+) -> None:
     """Refuse a checkpoint that another run wrote: its stored ``run_identity`` (canonical JSON of
-    the scenario, seed, configuration and parameters) must be ``identity``."""
+    the scenario, seed, configuration and parameters) must be ``identity``, or be accepted by
+    ``same_run`` (given the parsed stored identity)."""
     restart = f"remove {where} and {where.with_name('rounds.jsonl').name} to restart the run from round 0, or choose another --out"
     stored = arrays.get("run_identity")
     if stored is None or stored.shape != () or stored.dtype.kind != "U":
@@ -992,19 +998,23 @@ def check_identity(arrays: Mapping[str, np.ndarray], identity: str, where: Path)
     if stored == identity:
         return
     try:
-        was, now = _flat_identity(json.loads(stored)), _flat_identity(json.loads(identity))
+        parsed = json.loads(stored)
+        was, now = flat_tree(parsed), flat_tree(json.loads(identity))
     except (ValueError, TypeError, AttributeError):
         raise RunDirError(f"{where}: its run identity is not readable (damaged?): {restart}") from None
+    if same_run is not None and same_run(parsed):
+        return
     diff = [k for k in sorted(set(was) | set(now)) if json.dumps(was.get(k, "(absent)")) != json.dumps(now.get(k, "(absent)"))]
     shown = "; ".join(f"{k}={_show(was.get(k, '(absent)'))}, not {_show(now.get(k, '(absent)'))}" for k in diff[:3])
     raise RunDirError(f"{where} belongs to another run (it was written with {shown or 'other settings'}): {restart}")
 
 
-def _flat_identity(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+def flat_tree(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested JSON object as ``{dotted name: leaf}``."""
     out: dict[str, Any] = {}
     for k, v in data.items():
         if isinstance(v, Mapping):
-            out.update(_flat_identity(v, f"{prefix}{k}."))
+            out.update(flat_tree(v, f"{prefix}{k}."))
         else:
             out[f"{prefix}{k}"] = v
     return out

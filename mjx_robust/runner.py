@@ -159,7 +159,7 @@ def record_difference(stored: Mapping[str, Any], config, params: Mapping[str, An
         was = stored.get(part)
         if not isinstance(was, Mapping):
             return f"no {part} record"
-        was, now = _flat(was), _flat(_plain(now))
+        was, now = io.flat_tree(was), io.flat_tree(_plain(now))
         for name in sorted(set(was) | set(now)):
             if part == "config" and name == "rounds" and rounds_free and _rounds_free(was) and _rounds_free(now):
                 continue  # an unfinished run without tempering or quench rounds may be lengthened or shortened
@@ -181,17 +181,6 @@ ABSENT_MEANS: dict[str, dict[str, Any]] = {
     "config": {},
     "params": {"sim.unroll": 1},  # f16-gcas: jax.lax.scan's unroll (the same arithmetic)
 }
-
-
-def _flat(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """A nested JSON object as ``{dotted name: leaf}``."""
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        if isinstance(value, Mapping):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def _config_value(config, name: str, value: Any) -> Any:
@@ -254,7 +243,21 @@ def _check_folder(folder: RunFolder, scenario: Scenario, seed: int, resume: bool
     return None
 
 
-def resume_point(engine: Engine, folder: RunFolder, cfg, identity: str | None = None) -> tuple[Any, int, dict | None, float]:
+def same_run(scenario: Scenario, seed: int) -> Callable[[Mapping[str, Any]], bool]:
+    """Whether a checkpoint's stored identity (:func:`run_identity`, parsed) is this unfinished run by
+    :func:`record_difference`'s rule, where its text differs (a setting spelled or added since)."""
+
+    def accepts(stored: Mapping[str, Any]) -> bool:
+        if stored.get("scenario") != scenario.name or stored.get("seed") != seed:
+            return False
+        return record_difference(stored, scenario.config, scenario.params_dict(), rounds_free=True) is None
+
+    return accepts
+
+
+def resume_point(
+    engine: Engine, folder: RunFolder, cfg, identity: str | None = None, same: Callable[[Mapping[str, Any]], bool] | None = None
+) -> tuple[Any, int, dict | None, float]:
     """Where a run stands: ``(state, next round, history, seconds spent)`` from the folder's checkpoint
     (checked against the run's sizes and identity), or ``(None, 0, None, 0.0)`` for a fresh run."""
     if not folder.checkpoint.exists():
@@ -267,11 +270,14 @@ def resume_point(engine: Engine, folder: RunFolder, cfg, identity: str | None = 
         n_failures=cfg.n_failures,
         rounds=cfg.rounds,
         identity=identity,
+        same_run=same,
     )
     return engine.restore(values), start_round, history, elapsed
 
 
-def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round, identity: str | None = None) -> tuple[RunResult, float, int]:
+def _run_main(
+    engine: Engine, folder: RunFolder, key, cfg, on_round, identity: str | None = None, same=None
+) -> tuple[RunResult, float, int]:
     """The K rounds, checkpointed after each; resumes from the folder's checkpoint if there is one.
 
     Every round appends its history row to the round log and then replaces the checkpoint
@@ -279,7 +285,7 @@ def _run_main(engine: Engine, folder: RunFolder, key, cfg, on_round, identity: s
     seconds spent before this process resumed (0 for a fresh run) and the round it resumed at.
     """
     t_start = time.perf_counter()
-    state, start_round, history, elapsed = resume_point(engine, folder, cfg, identity)
+    state, start_round, history, elapsed = resume_point(engine, folder, cfg, identity, same)
     if sharding.is_writer():  # the log holds exactly the checkpoint's rounds (drops a torn or extra line)
         folder.reset_rounds([{name: history[name][i] for name in HISTORY_KEYS} for i in range(start_round)] if start_round else None)
 
@@ -448,7 +454,9 @@ def _run_and_write(
     clock = clock if clock is not None else PhaseClock()
     t_start = time.perf_counter()
     with clock.phase("main rounds"):
-        result, earlier, resumed_at = _run_main(engine, folder, key, cfg, on_round, identity=run_identity(scenario, seed))
+        result, earlier, resumed_at = _run_main(
+            engine, folder, key, cfg, on_round, identity=run_identity(scenario, seed), same=same_run(scenario, seed)
+        )
     if earlier:
         clock.add("main rounds (earlier processes)", earlier)
     main_wall = earlier + time.perf_counter() - t_start

@@ -7,8 +7,10 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 
+from mjx_robust import runfolder as io
 from mjx_robust import runner
 from mjx_robust.cli import parse_sets
 from mjx_robust.errors import RunDirError
@@ -52,4 +54,24 @@ def test_a_setting_added_since_resumes_at_its_old_behaviour_only(finished_run, t
 
 
 def test_nested_parameters_compare_leaf_by_leaf():
-    assert runner._flat({"a": {"b": 1, "c": {"d": 2}}, "e": 3}) == {"a.b": 1, "a.c.d": 2, "e": 3}
+    assert io.flat_tree({"a": {"b": 1, "c": {"d": 2}}, "e": 3}) == {"a.b": 1, "a.c.d": 2, "e": 3}
+
+
+def test_a_checkpoint_written_before_a_setting_was_added_resumes_at_its_old_behaviour(interrupted_run, tmp_path, monkeypatch):
+    """The checkpoint's own identity follows the same rule as run.json: an unfinished run whose
+    identity lacks a setting added since resumes where that setting's value behaves as before."""
+    folder = tmp_path / "run"
+    shutil.copytree(interrupted_run, folder)
+    request = json.loads((folder / "run.json").read_text())
+    grad_clip = request["config"].pop("grad_clip")
+    (folder / "run.json").write_text(json.dumps(request))
+    ck = dict(np.load(folder / "checkpoint.npz"))
+    identity = json.loads(str(ck["run_identity"]))
+    del identity["config"]["grad_clip"]
+    ck["run_identity"] = np.asarray(json.dumps(identity, sort_keys=True))
+    np.savez(folder / "checkpoint.npz", **ck)
+    with pytest.raises(RunDirError, match="grad_clip"):
+        _again(folder)
+    monkeypatch.setitem(runner.ABSENT_MEANS, "config", {"grad_clip": grad_clip})
+    summary = _again(folder)
+    assert summary["status"] == "complete" and summary["resumed_at_round"] == int(ck["next_round"])
