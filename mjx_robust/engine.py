@@ -270,7 +270,6 @@ class Engine:
 
     def _init(self, key: jax.Array) -> tuple[EngineState, PyTree, PyTree]:
         """:meth:`init`, with the test and validation sets drawn beside it."""
-        cfg = self.config
         draws, test_ys, val_ys = self._sets(key)
         designs = self._given_designs
         if designs is None:
@@ -279,23 +278,28 @@ class Engine:
         if failures is None:
             failures = draws["failures"]
         _leading(designs), _leading(failures)
-        state = self.place(
+        state = self._fresh(designs, failures, jax.tree.map(lambda leaf: jnp.asarray(leaf)[:1], designs))
+        scales, kept, score, best = self._initial_fn(state.designs, state.failures, test_ys, val_ys)
+        # the compiled function's outputs are already on the mesh (placing them again would fetch
+        # arrays that span other processes' devices)
+        return state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best), test_ys, val_ys
+
+    def _fresh(self, designs, failures, kept_design, scales=None) -> EngineState:
+        """A placed state at round 0: the configured step sizes, no score, unit scales unless given."""
+        cfg = self.config
+        return self.place(
             EngineState(
                 designs=designs,
                 failures=failures,
                 step_size_design=np.float32(cfg.step_size_design),
                 step_size_failure=np.float32(cfg.step_size_failure),
                 best_index=np.int32(0),
-                kept_design=jax.tree.map(lambda leaf: jnp.asarray(leaf)[:1], designs),
+                kept_design=kept_design,
                 kept_score=np.full(2, np.nan, np.float32),
                 kept_round=np.int32(0),
-                scales=np.ones(2, np.float32),
+                scales=np.ones(2, np.float32) if scales is None else scales,
             )
         )
-        scales, kept, score, best = self._initial_fn(state.designs, state.failures, test_ys, val_ys)
-        # the compiled function's outputs are already on the mesh (placing them again would fetch
-        # arrays that span other processes' devices)
-        return state._replace(kept_design=kept, kept_score=score, scales=scales, best_index=best), test_ys, val_ys
 
     def _initial_extras(self, designs, failures, test_ys, val_ys):
         """(scales, kept design, its score, its index) of the initial population.
@@ -830,20 +834,8 @@ class Engine:
         designs = jax.tree.map(
             lambda leaf: np.broadcast_to(np.asarray(leaf)[None], (n_x, *np.shape(leaf))), design
         )  # on the host: no compile
-        scales = np.ones(2, np.float32) if state is None else state.scales
-        pstate = self.place(
-            EngineState(
-                designs=designs,
-                failures=failures,
-                step_size_design=np.float32(cfg.step_size_design),
-                step_size_failure=np.float32(cfg.step_size_failure),
-                best_index=np.int32(0),
-                kept_design=jax.tree.map(lambda leaf: np.asarray(leaf)[None], design),
-                kept_score=np.full(2, np.nan, np.float32),
-                kept_round=np.int32(0),
-                scales=scales,
-            )
-        )
+        scales = None if state is None else state.scales
+        pstate = self._fresh(designs, failures, jax.tree.map(lambda leaf: np.asarray(leaf)[None], design), scales)
         outputs = None
         for k in range(rounds):
             inputs = self.round_inputs(key, k, plans=(("none",) * rounds, failure_plan), lambdas=lambdas)

@@ -41,53 +41,51 @@ _SMOKE = {
     "physics_chunk": 4,
 }
 
+
+def _spec(*, run=None, **fields) -> ScenarioSpec:
+    """A suite scene's spec: built by :func:`make_problem`, drawn and validated by the suite's own
+    recorder and validator, at the suite's run settings (``run`` adds to them)."""
+    return ScenarioSpec(
+        make_problem=make_problem,
+        run={**_RUN, **(run or {})},
+        record="mjx_robust.systems.suite.record:record",
+        validate="mjx_robust.systems.suite.validate:validate",
+        **fields,
+    )
+
+
 SCENARIOS = [
-    ScenarioSpec(
+    _spec(
         name="cartpole-lqr",
         description="dm-control's cart-pole (MJX builder): LQR gain multipliers vs masses, damping, motor, initial state, a push",
         failure="J >= 1: the pole leans past 0.5 rad or the cart leaves +-1.6 m",
         params=CartpoleParams(),
-        make_problem=make_problem,
         dims=lambda p: (4, 7),
-        run=dict(_RUN),
-        record="mjx_robust.systems.suite.record:record",
-        validate="mjx_robust.systems.suite.validate:validate",
         smoke={**_SMOKE, "duration": 0.2, "integrator": "euler"},
     ),
-    ScenarioSpec(
+    _spec(
         name="walker-stand",
         description="dm-control's planar walker stands (MJX builder): PD + ankle balance gains vs torso mass, foot friction, motors, a push",
         failure="J >= 1: the torso pitches past 0.5 rad or drops 0.25 m",
         params=WalkerParams(),
-        make_problem=make_problem,
         dims=lambda p: (4, 10),
-        run={**_RUN, "step_size_design": 1e-3, "step_size_failure": 1e-3},
-        record="mjx_robust.systems.suite.record:record",
-        validate="mjx_robust.systems.suite.validate:validate",
+        run={"step_size_design": 1e-3, "step_size_failure": 1e-3},
         smoke={**_SMOKE, "duration": 0.05},
     ),
-    ScenarioSpec(
+    _spec(
         name="finger-turn",
         description="dm-control's finger flicks its spinner to 1 rad (MJX builder, contacts): periodic PD motion vs damping, friction, mass, motors",
         failure="J >= 1: the spinner never reaches 1 rad within 2 s",
         params=FingerParams(),
-        make_problem=make_problem,
         dims=lambda p: (5, 7),
-        run=dict(_RUN),
-        record="mjx_robust.systems.suite.record:record",
-        validate="mjx_robust.systems.suite.validate:validate",
         smoke={**_SMOKE, "duration": 0.05},
     ),
-    ScenarioSpec(
+    _spec(
         name="push-box",
         description="a paddle pushes a free box along a line (MJX builder, contacts): push gains vs box mass, frictions, offset, a shove",
         failure="J >= 1: the box ends short of x = 0.38 m or more than 6 cm off the line",
         params=PushBoxParams(),
-        make_problem=make_problem,
         dims=lambda p: (4, 6),
-        run=dict(_RUN),
-        record="mjx_robust.systems.suite.record:record",
-        validate="mjx_robust.systems.suite.validate:validate",
         smoke={**_SMOKE, "duration": 0.025},
     ),
 ]

@@ -24,10 +24,9 @@ def _check(p) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
-class CartpoleParams:
-    """``cartpole-lqr``'s parameters: ``scene.*`` (:class:`CartpoleScene`) and the back ends'."""
+class BackEnds:
+    """The back ends' settings every suite scene's parameters share (the scene comes with each)."""
 
-    scene: CartpoleScene = CartpoleScene()
     cpu_substeps: int = 1  # CPU MuJoCo steps per control step in validation (1: MJX's discretisation)
     record_episodes: int = 2  # failures drawn per population (before / after), highest cost first
     physics_chunk: int = 16  # lanes per compiled episode call (host call on CPU)
@@ -37,42 +36,31 @@ class CartpoleParams:
 
 
 @dataclasses.dataclass(frozen=True)
-class WalkerParams:
+class CartpoleParams(BackEnds):
+    """``cartpole-lqr``'s parameters: ``scene.*`` (:class:`CartpoleScene`) and the back ends'."""
+
+    scene: CartpoleScene = CartpoleScene()
+
+
+@dataclasses.dataclass(frozen=True)
+class WalkerParams(BackEnds):
     """``walker-stand``'s parameters: ``scene.*`` (:class:`WalkerScene`) and the back ends'."""
 
     scene: WalkerScene = WalkerScene()
-    cpu_substeps: int = 1
-    record_episodes: int = 2
-    physics_chunk: int = 16
-
-    def __post_init__(self) -> None:
-        _check(self)
 
 
 @dataclasses.dataclass(frozen=True)
-class FingerParams:
+class FingerParams(BackEnds):
     """``finger-turn``'s parameters: ``scene.*`` (:class:`~mjx_robust.systems.suite.contact.FingerScene`) and the back ends'."""
 
     scene: FingerScene = FingerScene()
-    cpu_substeps: int = 1
-    record_episodes: int = 2
-    physics_chunk: int = 16
-
-    def __post_init__(self) -> None:
-        _check(self)
 
 
 @dataclasses.dataclass(frozen=True)
-class PushBoxParams:
+class PushBoxParams(BackEnds):
     """``push-box``'s parameters: ``scene.*`` (:class:`~mjx_robust.systems.suite.contact.PushBoxScene`) and the back ends'."""
 
     scene: PushBoxScene = PushBoxScene()
-    cpu_substeps: int = 1
-    record_episodes: int = 2
-    physics_chunk: int = 16
-
-    def __post_init__(self) -> None:
-        _check(self)
 
 
 def system_of(params):
